@@ -1,0 +1,51 @@
+# One-command set-up, demo and tests. Every target bootstraps what it needs:
+#   .venv (pinned requirements.txt, ROS 2 Jazzy's rclpy wheels included),
+#   a stand-in `ros2` when no real one exists, and a colcon build of ros2_ws.
+# A second run skips what is already done (stamp files keyed on their inputs).
+
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV := .venv
+WS := ros2_ws
+RUN := tools/with_env
+PKG_SOURCES := $(shell find src -type f \( -name '*.py' -o -name '*.xml' -o -name '*.cfg' -o -name '*.yaml' -o -path '*/resource/*' \) -not -path '*/__pycache__/*' 2>/dev/null)
+PYTEST_ARGS ?=
+
+.PHONY: all setup build demo test bench table1 clean distclean
+
+all: demo
+
+setup: $(VENV)/.requirements.stamp
+
+$(VENV)/.requirements.stamp: requirements.txt tools/ros2
+	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (Python 3.11 is required)" >&2; exit 1; }
+	@test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install --quiet --disable-pip-version-check --upgrade 'pip>=24'
+	$(VENV)/bin/python -m pip install --quiet --disable-pip-version-check -r requirements.txt
+	@# ROS 2's CLI is not on PyPI: install the stand-in only where no real ros2 exists.
+	@if command -v ros2 >/dev/null 2>&1 && ! grep -qs 'ff_bringup ros2 stand-in' "$$(command -v ros2)"; then \
+	  echo "using the installed ros2 CLI: $$(command -v ros2)"; \
+	else install -m 0755 tools/ros2 $(VENV)/bin/ros2; fi
+	@touch $@
+
+build: $(WS)/install/.build.stamp
+
+$(WS)/install/.build.stamp: $(VENV)/.requirements.stamp $(PKG_SOURCES)
+	cd $(WS) && source ../$(VENV)/bin/activate && \
+	  colcon --log-base log build --symlink-install --event-handlers console_cohesion- summary+ 
+	@touch $@
+
+demo: build
+	$(RUN) ros2 run ff_bringup demo
+
+test: build
+	$(RUN) python -m pytest $(PYTEST_ARGS)
+
+bench: build
+	$(RUN) python bench/run_all.py
+
+clean:
+	rm -rf $(WS)/build $(WS)/install $(WS)/log
+
+distclean: clean
+	rm -rf $(VENV)

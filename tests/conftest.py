@@ -1,0 +1,25 @@
+"""Session-wide test set-up.
+
+* A fresh ROS_DOMAIN_ID for this test session and localhost-only discovery,
+  set before anything imports rclpy, so parallel runs never see each other.
+* The packages' pure cores import straight from ``src/`` when the colcon
+  overlay is not sourced, so core tests run without a build.
+"""
+
+import os
+import random
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+if 'FF_TEST_DOMAIN_ID' not in os.environ:
+    # Domain IDs 1..101 keep Fast DDS ports well inside the valid range.
+    os.environ['FF_TEST_DOMAIN_ID'] = str(random.SystemRandom().randint(1, 101))
+os.environ['ROS_DOMAIN_ID'] = os.environ['FF_TEST_DOMAIN_ID']
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+for pkg in ('ff_compensator', 'servo_sim', 'trajectory_planner', 'ff_bringup'):
+    path = str(ROOT / 'src' / pkg)
+    if path not in sys.path:
+        sys.path.append(path)
