@@ -24,6 +24,7 @@ import numpy.typing as npt
 __all__ = [
     'check_positive',
     'check_negative',
+    'check_nonnegative',
     'check_open_unit_interval',
     'check_optional_positive',
     'check_mu_range',
@@ -65,6 +66,15 @@ def check_optional_positive(name: str, value: Any) -> float | None:
     out = _as_real(name, value, '> 0 (or None)')
     if out <= 0.0:
         message = f'{name} must be a finite number > 0 (or None), got {value!r}'
+        raise ValueError(message)
+    return out
+
+
+def check_nonnegative(name: str, value: Any) -> float:
+    """Return ``value`` as float if it is finite and >= 0."""
+    out = _as_real(name, value, '>= 0')
+    if out < 0.0:
+        message = f'{name} must be a finite number >= 0, got {value!r}'
         raise ValueError(message)
     return out
 

@@ -1,0 +1,212 @@
+"""Feedforward compensator F(s) of eq. (2) with a double pole, applied offline.
+
+Eq. (2) of the paper with mu1 = mu2 = mu < 0::
+
+    F(s) = mu^2 (s^2 + Kv s + Kp Kv) / (Kp Kv (s - mu)^2)
+
+Its numerator cancels the servo poles of G(s), eq. (1); the compensated
+continuous loop is ``G(s) F(s) = mu^2 / (s - mu)^2`` (unit DC gain,
+critically damped at mu).  F is biproper: its direct feedthrough is
+``mu^2 / (Kp Kv)``.
+
+Discretizations (DESIGN.md section 2):
+
+* ``'zoh'`` (default): u[n] is the continuous response of F(s) to the
+  staircase r (r[n] held over [nT, (n+1)T)) sampled at t = nT, i.e. the exact
+  zero-order-hold equivalent ``(1 - z^-1) Z{F(s)/s}``.  u[n] contains the
+  feedthrough ``mu^2/(Kp Kv) r[n]``.  This is the sampling the paper's
+  eqs. (13)-(14) assume.
+* ``'tustin'``: bilinear transform ``s = (2/T)(z - 1)/(z + 1)``.
+
+The compensator starts at rest on r[0]: it filters the deviation r - r[0]
+from zero state and adds r[0] back, so u[n] = r[0] until r moves.
+
+Units: rad, s, 1/s.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from scipy import signal
+
+from servo_sim.drive import closed_loop_tf
+from servo_sim.validation import check_negative, check_positive, check_trajectory
+
+__all__ = [
+    'Discretization',
+    'DISCRETIZATIONS',
+    'compensator_tf',
+    'compensate',
+    'exact_check_sos',
+    'simulated_peak',
+]
+
+Discretization = Literal['zoh', 'tustin']
+DISCRETIZATIONS: tuple[str, ...] = ('zoh', 'tustin')
+
+
+def _check_discretization(discretization: str) -> str:
+    if discretization not in DISCRETIZATIONS:
+        message = (f"discretization must be one of {DISCRETIZATIONS}, "
+                   f"got {discretization!r}")
+        raise ValueError(message)
+    return discretization
+
+
+def compensator_tf(mu: float, kv: float, kp: float, period: float, *,
+                   discretization: Discretization = 'zoh') -> tuple[np.ndarray, np.ndarray]:
+    """Discrete F(z) as ``(b, a)`` in powers of z^-1, ``a[0] = 1``.
+
+    Parameters
+    ----------
+    mu : float
+        Compensator double pole [1/s], < 0.
+    kv, kp : float
+        Velocity and position gains of the servo [1/s], > 0.
+    period : float
+        Sampling period T [s], > 0.
+    discretization : {'zoh', 'tustin'}, optional
+        See the module docstring.
+
+    Returns
+    -------
+    b, a : ndarray, shape (3,)
+
+    Notes
+    -----
+    ZOH, closed form.  With x = exp(mu T), K = mu^2/(Kp Kv) and
+    c = mu (mu^2 + Kv mu + Kp Kv)/(Kp Kv), from the partial fractions of
+    F(s)/s::
+
+        b = [1, -2x, x^2] + (K - 1) [1, -(1 + x), x] + c T x [0, 1, -1]
+        a = [1, -2x, x^2]
+
+    so ``b[0] = K`` (the feedthrough) and ``sum(b) = sum(a)`` (unit DC gain).
+
+    Examples
+    --------
+    >>> b, a = compensator_tf(-165.0, 150.0, 37.5, 0.002)
+    >>> round(float(b[0]), 9), round(float(b.sum() / a.sum()), 12)
+    (4.84, 1.0)
+    """
+    mu = check_negative('mu', mu)
+    kv = check_positive('kv', kv)
+    kp = check_positive('kp', kp)
+    period = check_positive('period', period)
+    _check_discretization(discretization)
+    kpkv = kp * kv
+    gain = mu * mu / kpkv
+    if discretization == 'zoh':
+        x = math.exp(mu * period)
+        c = mu * (mu * mu + kv * mu + kpkv) / kpkv
+        a = np.array([1.0, -2.0 * x, x * x])
+        b = (a + (gain - 1.0) * np.array([1.0, -(1.0 + x), x])
+             + c * period * x * np.array([0.0, 1.0, -1.0]))
+        return b, a
+    c2 = 2.0 / period
+    num = (c2 * c2 * np.array([1.0, -2.0, 1.0]) + kv * c2 * np.array([1.0, 0.0, -1.0])
+           + kpkv * np.array([1.0, 2.0, 1.0]))
+    q = (c2 + mu) / (c2 - mu)
+    a = np.array([1.0, -2.0 * q, q * q])
+    b = gain * num / (c2 - mu) ** 2
+    return b, a
+
+
+def compensate(taught: npt.ArrayLike, mu: float, kv: float, kp: float, period: float, *,
+               discretization: Discretization = 'zoh') -> np.ndarray:
+    """Modified taught data u = F r for a whole trajectory (offline).
+
+    Parameters
+    ----------
+    taught : array_like, shape (N, J)
+        Taught data r[n] [rad], N >= 2 samples at ``period``.
+    mu : float
+        Common compensator double pole [1/s], < 0 (one mu for all joints).
+    kv, kp : float
+        Servo gains [1/s], > 0.
+    period : float
+        Sampling period T [s], > 0.
+    discretization : {'zoh', 'tustin'}, optional
+        Default ``'zoh'`` (DESIGN.md 2).
+
+    Returns
+    -------
+    ndarray, shape (N, J)
+        u[n] [rad]; ``u[0] = r[0]`` (the compensator starts at rest on r[0]).
+
+    Notes
+    -----
+    One whole-array ``scipy.signal.lfilter`` along axis 0 in deviation
+    variables ``r - r[0]``.  References: eq. (2); DESIGN.md section 2.
+
+    Examples
+    --------
+    >>> r = np.array([[0.0], [1e-3], [2e-3]])
+    >>> u = compensate(r, -165.0, 150.0, 37.5, 0.002)
+    >>> round(float(u[1, 0]), 9)   # feedthrough mu^2/(Kp Kv) * dr
+    0.00484
+    """
+    r = check_trajectory('taught', taught)
+    b, a = compensator_tf(mu, kv, kp, period, discretization=discretization)
+    r0 = r[0]
+    return r0 + signal.lfilter(b, a, r - r0, axis=0)
+
+
+def exact_check_sos(mu: float, kv: float, kp: float, period: float, *,
+                    discretization: Discretization = 'zoh') -> np.ndarray:
+    """Second-order sections of r -> w: compensator then sampled servo loop.
+
+    Section 1 is F(z) from :func:`compensator_tf`, section 2 is the
+    unsaturated closed loop u -> w of :func:`servo_sim.drive.closed_loop_tf`
+    (the same discretization the simulator uses).
+
+    Returns
+    -------
+    ndarray, shape (2, 6)
+        For ``scipy.signal.sosfilt``.
+    """
+    b, a = compensator_tf(mu, kv, kp, period, discretization=discretization)
+    loop = closed_loop_tf(kp, kv, period)
+    return np.vstack([np.concatenate([b, a]), np.concatenate([loop.num_w, loop.den])])
+
+
+def simulated_peak(taught: npt.ArrayLike, mu: float, kv: float, kp: float, period: float, *,
+                   discretization: Discretization = 'zoh') -> np.ndarray:
+    """Exact check: true peak |w| per joint over the whole trajectory, unsaturated.
+
+    Runs the taught data through the implemented compensator and the servo
+    model of DESIGN.md 2 without saturation (whole-array filters, deviation
+    variables, at rest on r[0]) and returns ``max_n |w[n]|`` per joint.
+    Beyond the paper: eq. (19) predicts this peak from dr_m alone.
+
+    Parameters
+    ----------
+    taught : array_like, shape (N, J)
+        Taught data [rad].
+    mu : float
+        Compensator double pole [1/s], < 0.
+    kv, kp : float
+        Servo gains [1/s], > 0.
+    period : float
+        Sampling period [s], > 0.
+    discretization : {'zoh', 'tustin'}, optional
+        Compensator discretization, default ``'zoh'``.
+
+    Returns
+    -------
+    ndarray, shape (J,)
+        Peak |w| [rad/s] per joint.
+    """
+    r = check_trajectory('taught', taught)
+    return _simulated_peak_checked(r, mu, kv, kp, period, discretization)
+
+
+def _simulated_peak_checked(r: np.ndarray, mu: float, kv: float, kp: float, period: float,
+                            discretization: str) -> np.ndarray:
+    sos = exact_check_sos(mu, kv, kp, period, discretization=discretization)
+    w = signal.sosfilt(sos, r - r[0], axis=0)
+    return np.max(np.abs(w), axis=0)
