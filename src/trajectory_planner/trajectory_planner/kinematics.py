@@ -20,7 +20,7 @@ Forward kinematics::
     rho = a2 cos(q2) + a3 cos(q2 + q3)        (distance from the base axis)
     x = rho cos(q1),  y = rho sin(q1),  z = d1 + a2 sin(q2) + a3 sin(q2 + q3)
 
-The Jacobian determinant is ``det J = a2 a3 sin(q3) rho``: the arm is singular
+The Jacobian determinant is ``det J = -a2 a3 sin(q3) rho``: the arm is singular
 with the wrist on the base axis (``rho = 0``) and with the elbow stretched or
 folded (``sin q3 = 0``). The inverse kinematics is the classic closed form of
 the planar two-link arm (law of cosines) after removing the base yaw, e.g.
@@ -273,7 +273,7 @@ def jacobian(q: ArrayLike, geometry: ArmGeometry) -> NDArray[np.float64]:
     Returns
     -------
     ndarray, shape (3, 3) or (N, 3, 3)
-        ``J[..., i, j] = d p_i / d q_j``, m/rad. ``det J = a2 a3 sin(q3) rho``.
+        ``J[..., i, j] = d p_i / d q_j``, m/rad. ``det J = -a2 a3 sin(q3) rho``.
     """
     qq, single = _rows(q, 'q')
     q1, q2, q23 = qq[:, 0], qq[:, 1], qq[:, 1] + qq[:, 2]

@@ -54,16 +54,20 @@ class ScenarioError(ValueError):
     """A scenario field is missing or has an invalid value."""
 
 
+def _show(value: Any) -> str:
+    return repr(value.item() if isinstance(value, np.generic) else value)
+
+
 def _number(field: str, value: Any, *, positive: bool = True) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        msg = f'{field} must be a number, got {value!r}'
+        msg = f'{field} must be a number, got {_show(value)}'
         raise ScenarioError(msg)
     out = float(value)
     if not math.isfinite(out):
-        msg = f'{field} must be finite, got {value!r}'
+        msg = f'{field} must be finite, got {_show(value)}'
         raise ScenarioError(msg)
     if positive and out <= 0.0:
-        msg = f'{field} must be > 0, got {value!r}'
+        msg = f'{field} must be > 0, got {_show(value)}'
         raise ScenarioError(msg)
     return out
 

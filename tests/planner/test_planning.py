@@ -1,0 +1,176 @@
+"""Time parameterization: limits kept, rest to rest, corners, the reference numbers.
+
+Tolerances: TOPP-RA imposes the constraints at the grid points only; between
+them the sampled trajectory may exceed a limit by the discretization error. We
+accept 0.5 % on joint velocity and acceleration (finite differences of r[n])
+and 0.1 % on the end-effector speed.
+"""
+
+import time
+
+import numpy as np
+import pytest
+
+from trajectory_planner.kinematics import SingularityError, UnreachableError, inverse
+from trajectory_planner.path import PathError, RoundedPath
+from trajectory_planner.planning import PlanningError, calibrate_max_speed, max_differential, plan
+from trajectory_planner.scenario import default_scenario_path, load_scenario
+
+LIMIT_RTOL = 5e-3
+SPEED_RTOL = 1e-3
+
+# The numbers docs/planner.md states for the reference scenario.
+REF_DR_M = 1.174e-3
+REF_DR_M_JOINT = 1
+REF_DR_M_TIME = 1.250
+REF_DURATION = 3.562
+REF_SAMPLES = 1782
+
+
+@pytest.fixture(scope='module')
+def scenario():
+    return load_scenario(default_scenario_path())
+
+
+@pytest.fixture(scope='module')
+def taught(scenario):
+    return plan(scenario)
+
+
+def check_limits(scenario, data):
+    T = data.period
+    lim = scenario.limits
+    speed = np.linalg.norm(np.diff(data.cartesian, axis=0), axis=1) / T
+    assert speed.max() <= lim.max_speed * (1 + SPEED_RTOL)
+    assert data.path_speed.max() <= lim.max_speed * (1 + SPEED_RTOL)
+    vel = np.abs(np.diff(data.positions, axis=0)) / T
+    assert np.all(vel.max(axis=0) <= lim.joint_velocity * (1 + LIMIT_RTOL))
+    acc = np.abs(np.diff(data.positions, n=2, axis=0)) / T**2
+    assert np.all(acc.max(axis=0) <= lim.joint_acceleration * (1 + LIMIT_RTOL))
+
+
+def test_sampling_grid_and_shapes(scenario, taught):
+    n = taught.n_samples
+    assert taught.period == scenario.period == 0.002
+    assert taught.joint_names == ('joint1', 'joint2', 'joint3')
+    assert taught.positions.shape == (n, 3) and taught.cartesian.shape == (n, 3)
+    np.testing.assert_array_equal(taught.times, np.arange(n) * taught.period)
+    assert taught.summary.motion_time <= taught.duration < taught.summary.motion_time + taught.period
+    assert not taught.positions.flags.writeable
+    # The staircase is q(s(nT)) on the path: FK of r[n] is p[n].
+    np.testing.assert_allclose(inverse(taught.cartesian, scenario.geometry), taught.positions, atol=1e-12)
+    assert np.all(np.diff(taught.path_position) >= 0)
+
+
+def test_keeps_every_limit(scenario, taught):
+    check_limits(scenario, taught)
+
+
+def test_is_time_optimal_against_the_active_limits(scenario, taught):
+    # Speed limit reached on the long segment; joint 2 accelerates at its limit.
+    assert taught.summary.peak_speed == pytest.approx(scenario.limits.max_speed, rel=SPEED_RTOL)
+    assert taught.summary.peak_joint_acceleration[1] == pytest.approx(1.5, rel=LIMIT_RTOL)
+
+
+def test_starts_and_ends_at_rest(scenario, taught):
+    wp = scenario.waypoints
+    np.testing.assert_allclose(taught.cartesian[0], wp[0], atol=1e-15)
+    np.testing.assert_allclose(taught.cartesian[-1], wp[-1], atol=1e-15)
+    assert taught.path_speed[0] == 0.0 and taught.path_speed[-1] == 0.0
+    # From rest with |qdd| <= a: |r[1] - r[0]| <= a T^2 / 2 (and likewise at the end,
+    # where the last step may cover up to one period of deceleration).
+    a, T = scenario.limits.joint_acceleration, taught.period
+    assert np.all(np.abs(taught.positions[1] - taught.positions[0]) <= 0.5 * a * T**2 * (1 + LIMIT_RTOL))
+    assert np.all(np.abs(taught.positions[-1] - taught.positions[-2]) <= a * T**2 * (1 + LIMIT_RTOL))
+
+
+@pytest.mark.parametrize('corner', [1, 2])
+def test_passes_each_rounded_corner_on_its_arc(scenario, taught, corner):
+    path = RoundedPath(scenario.waypoints, scenario.radii)
+    arc = next(p for p in path.pieces if p.corner == corner)
+    radius = scenario.radii[corner - 1]
+    on_arc = (taught.path_position > arc.s_start) & (taught.path_position < arc.s_end)
+    pts = taught.cartesian[on_arc]
+    assert len(pts) > 50
+    # Samples on the circle of the corner's radius ...
+    np.testing.assert_allclose(np.linalg.norm(pts - arc.center, axis=1), radius, rtol=1e-12)
+    # ... the circumradius of consecutive sample triples measures the same radius ...
+    a, b, c = pts[:-2], pts[1:-1], pts[2:]
+    la, lb, lc = (np.linalg.norm(x, axis=1) for x in (b - c, a - c, a - b))
+    area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    np.testing.assert_allclose(la * lb * lc / (2 * area2), radius, rtol=1e-6)
+    # ... and the closest approach to the sharp corner is the rounding's own,
+    # R (1 / sin(alpha / 2) - 1) for the interior angle alpha.
+    wp = scenario.waypoints
+    u_in = (wp[corner] - wp[corner - 1]) / np.linalg.norm(wp[corner] - wp[corner - 1])
+    u_out = (wp[corner + 1] - wp[corner]) / np.linalg.norm(wp[corner + 1] - wp[corner])
+    alpha = np.pi - np.arccos(u_in @ u_out)
+    gap = radius * (1 / np.sin(alpha / 2) - 1)
+    closest = np.linalg.norm(taught.cartesian - wp[corner], axis=1).min()
+    assert gap <= closest <= gap + scenario.limits.max_speed * taught.period
+
+
+def test_reference_scenario_numbers(taught):
+    s = taught.summary
+    assert s.dr_m_joint == REF_DR_M_JOINT
+    assert s.dr_m == pytest.approx(REF_DR_M, rel=2e-3)
+    assert s.dr_m_time == pytest.approx(REF_DR_M_TIME, abs=2 * taught.period)
+    assert s.duration == pytest.approx(REF_DURATION, abs=2 * taught.period)
+    assert abs(s.n_samples - REF_SAMPLES) <= 2
+    assert (s.dr_m, s.dr_m_joint, s.dr_m_sample) == max_differential(taught.positions)
+    # Joint 2 leads the others clearly, so the result is not a near tie.
+    dr = np.abs(np.diff(taught.positions, axis=0)).max(axis=0)
+    assert dr[1] > 1.1 * max(dr[0], dr[2])
+
+
+def test_planning_is_fast(scenario):
+    start = time.perf_counter()
+    plan(scenario)
+    assert time.perf_counter() - start < 0.5
+
+
+def test_joint_velocity_limit_binds(scenario):
+    limits = scenario.limits
+    tight = scenario.replace(limits=type(limits)(
+        max_speed=0.5, joint_velocity=[0.3, 0.3, 0.3], joint_acceleration=limits.joint_acceleration))
+    data = plan(tight)
+    check_limits(tight, data)
+    assert max(data.summary.peak_joint_velocity) == pytest.approx(0.3, rel=LIMIT_RTOL)
+
+
+def test_other_period_and_collinear_waypoint(scenario):
+    wp = scenario.waypoints
+    mid = 0.5 * (wp[0] + wp[1])
+    sc = scenario.replace(period=0.001, waypoints=np.vstack([wp[0], mid, wp[1:]]),
+                          radii=np.concatenate([[0.01], scenario.radii]))
+    data = plan(sc)
+    check_limits(sc, data)
+    np.testing.assert_array_equal(data.times, np.arange(data.n_samples) * 0.001)
+
+
+def test_calibration_recovers_the_shipped_speed(scenario):
+    v = calibrate_max_speed(scenario.replace(max_speed=0.15), REF_DR_M, rtol=1e-3)
+    assert v == pytest.approx(scenario.limits.max_speed, rel=2e-3)
+
+
+def test_unreachable_waypoint_is_named(scenario):
+    wp = scenario.waypoints.copy()
+    wp[1] = [0.9, 0.1, 0.15]
+    with pytest.raises(UnreachableError, match=r'waypoint 1 at \(0\.9, 0\.1, 0\.15\) m is unreachable'):
+        plan(scenario.replace(waypoints=wp))
+
+
+def test_path_through_the_base_axis_is_singular(scenario):
+    sc = scenario.replace(waypoints=[[0.2, 0.0, 0.3], [-0.2, 0.0, 0.3]], radii=[])
+    with pytest.raises(SingularityError, match=r'path point \d+ at .* from the base axis .*\(arc length s = 0\.19\d* m\)'):
+        plan(sc)
+
+
+def test_radius_that_does_not_fit(scenario):
+    with pytest.raises(PathError, match=r'corner 1 \(radius 0\.2 m\) does not fit segment'):
+        plan(scenario.replace(radii=[0.2, 0.0074]))
+
+
+def test_bad_options(scenario):
+    with pytest.raises(PlanningError, match='grid_step must be > 0 m, got 0.0'):
+        plan(scenario, grid_step=0.0)
