@@ -1,0 +1,236 @@
+"""Evaluation helpers for the reports: tracking, saturation and Cartesian errors.
+
+All functions are vectorized over whole trajectories of shape (N, J) [rad].
+Cartesian errors need a forward-kinematics callable ``fk`` mapping (N, J)
+joint positions [rad] to (N, 3) end-effector positions [m].
+
+The paper reports the RMS contouring error over the interval of maximum
+deceleration [1.576 s, 1.976 s] (Table I); :func:`time_window` turns such an
+interval into the ``window=(start, stop)`` sample indices accepted here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import numpy.typing as npt
+
+from servo_sim.drive import SATURATION_RTOL
+from servo_sim.validation import check_nonnegative, check_positive, check_trajectory
+
+__all__ = [
+    'TrackingError',
+    'CartesianError',
+    'time_window',
+    'tracking_error',
+    'saturated_samples',
+    'cartesian_error',
+    'contouring_distance',
+]
+
+ForwardKinematics = Callable[[np.ndarray], npt.ArrayLike]
+Window = tuple[int, int]
+
+
+@dataclass(frozen=True, eq=False)
+class TrackingError:
+    """Joint-space tracking error r - y per joint [rad], arrays of shape (J,)."""
+
+    rms: np.ndarray
+    max: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class CartesianError:
+    """Cartesian errors [m].
+
+    ``sync`` (N,): time-synchronous error |fk(r[n]) - fk(y[n])|;
+    ``contour`` (N,): distance from fk(y[n]) to the reference polyline fk(r).
+    The RMS and max values are over the window (whole trajectory if none).
+    """
+
+    sync: np.ndarray
+    sync_rms: float
+    sync_max: float
+    contour: np.ndarray
+    contour_rms: float
+    contour_max: float
+    window: Window
+
+
+def time_window(start: float, stop: float, period: float) -> Window:
+    """Sample indices ``(first, stop)`` covering times start <= nT <= stop [s].
+
+    The result is a half-open slice ``first:stop`` (stop exclusive); a relative
+    1e-9 slack keeps instants that fall on a sample despite rounding.
+
+    Examples
+    --------
+    >>> time_window(1.576, 1.976, 0.002)
+    (788, 989)
+    """
+    start = check_nonnegative('start', start)
+    stop = check_nonnegative('stop', stop)
+    period = check_positive('period', period)
+    if stop < start:
+        message = f'stop must be >= start, got start={start!r}, stop={stop!r}'
+        raise ValueError(message)
+    first = math.ceil(start / period - 1e-9)
+    last = math.floor(stop / period + 1e-9)
+    return first, last + 1
+
+
+def _check_window(window: Window | None, n_samples: int) -> Window:
+    if window is None:
+        return 0, n_samples
+    try:
+        first, stop = (int(v) for v in window)
+        ok = all(float(v) == int(v) for v in window)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or not 0 <= first < stop <= n_samples:
+        message = (f'window must be (start, stop) sample indices with '
+                   f'0 <= start < stop <= {n_samples}, got {window!r}')
+        raise ValueError(message)
+    return first, stop
+
+
+def _pair(reference: npt.ArrayLike, actual: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    r = check_trajectory('reference', reference)
+    y = check_trajectory('actual', actual)
+    if r.shape != y.shape:
+        message = f'actual must have the shape of reference {r.shape}, got {y.shape}'
+        raise ValueError(message)
+    return r, y
+
+
+def tracking_error(reference: npt.ArrayLike, actual: npt.ArrayLike, *,
+                   window: Window | None = None) -> TrackingError:
+    """RMS and max |r - y| per joint [rad].
+
+    Parameters
+    ----------
+    reference, actual : array_like, shape (N, J)
+        Taught data r and following trajectory y [rad].
+    window : (int, int), optional
+        Half-open sample range ``start:stop`` for the statistics.
+
+    Examples
+    --------
+    >>> e = tracking_error([[0.0], [1.0]], [[0.0], [0.5]])
+    >>> e.rms.tolist(), e.max.tolist()
+    ([0.3535533905932738], [0.5])
+    """
+    r, y = _pair(reference, actual)
+    first, stop = _check_window(window, r.shape[0])
+    err = (r - y)[first:stop]
+    return TrackingError(rms=np.sqrt(np.mean(err * err, axis=0)),
+                         max=np.max(np.abs(err), axis=0))
+
+
+def saturated_samples(w: npt.ArrayLike, w_max: float, *,
+                      window: Window | None = None) -> np.ndarray:
+    """Number of saturated samples per joint.
+
+    A sample counts when ``|w| >= w_max * (1 - 1e-9)``
+    (:data:`servo_sim.drive.SATURATION_RTOL`): the clipped output of the drive
+    sits exactly on w_max, and the relative slack keeps samples that land on
+    the limit within rounding; the drive's own ``saturated`` mask uses the
+    same threshold on the unclipped input.
+
+    Parameters
+    ----------
+    w : array_like, shape (N, J)
+        Control input [rad/s].
+    w_max : float
+        Limit [rad/s], > 0.
+    window : (int, int), optional
+
+    Returns
+    -------
+    ndarray of int, shape (J,)
+    """
+    w_arr = check_trajectory('w', w, min_samples=1)
+    w_max = check_positive('w_max', w_max)
+    first, stop = _check_window(window, w_arr.shape[0])
+    return np.count_nonzero(np.abs(w_arr[first:stop]) >= w_max * (1.0 - SATURATION_RTOL),
+                            axis=0)
+
+
+def _fk(fk: ForwardKinematics, q: np.ndarray, name: str) -> np.ndarray:
+    p = np.asarray(fk(q), dtype=float)
+    if p.shape != (q.shape[0], 3) or not np.all(np.isfinite(p)):
+        message = (f'fk({name}) must return finite positions of shape ({q.shape[0]}, 3), '
+                   f'got shape {p.shape}')
+        raise ValueError(message)
+    return p
+
+
+def contouring_distance(points: npt.ArrayLike, path: npt.ArrayLike, *,
+                        chunk: int = 2_000_000) -> np.ndarray:
+    """Distance [m] from each point (P, 3) to the polyline through path (M, 3).
+
+    Exact point-to-segment distances, minimized over all M - 1 segments
+    (O(P M) work, done in chunks of about ``chunk`` point-segment pairs).
+    Repeated path points (a joint at rest) are handled as zero-length segments.
+
+    Examples
+    --------
+    >>> contouring_distance([[0.5, 1.0, 0.0]], [[0, 0, 0], [1, 0, 0]]).tolist()
+    [1.0]
+    """
+    pts = np.asarray(points, dtype=float)
+    a = np.asarray(path, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 3 or a.ndim != 2 or a.shape[1] != 3 or len(a) < 2:
+        message = (f'points must be (P, 3) and path (M >= 2, 3), got {pts.shape} '
+                   f'and {a.shape}')
+        raise ValueError(message)
+    start = a[:-1]
+    seg = a[1:] - start
+    seg_len2 = np.einsum('ij,ij->i', seg, seg)
+    inv = np.divide(1.0, seg_len2, out=np.zeros_like(seg_len2), where=seg_len2 > 0.0)
+    out = np.empty(len(pts))
+    step = max(1, chunk // max(1, len(seg)))
+    for i in range(0, len(pts), step):
+        p = pts[i:i + step, None, :]                     # (c, 1, 3)
+        rel = p - start[None, :, :]                      # (c, M-1, 3)
+        t = np.clip(np.einsum('cmk,mk->cm', rel, seg) * inv, 0.0, 1.0)
+        diff = rel - t[..., None] * seg[None, :, :]
+        out[i:i + step] = np.sqrt(np.min(np.einsum('cmk,cmk->cm', diff, diff), axis=1))
+    return out
+
+
+def cartesian_error(reference: npt.ArrayLike, actual: npt.ArrayLike,
+                    fk: ForwardKinematics, *, window: Window | None = None) -> CartesianError:
+    """Time-synchronous and contouring errors in Cartesian space [m].
+
+    Parameters
+    ----------
+    reference, actual : array_like, shape (N, J)
+        Taught data r and following trajectory y [rad].
+    fk : callable
+        Forward kinematics, (N, J) [rad] -> (N, 3) [m].
+    window : (int, int), optional
+        Half-open sample range for the RMS/max values, e.g.
+        ``time_window(1.576, 1.976, 0.002)`` for the paper's Table I.
+
+    Returns
+    -------
+    CartesianError
+        Contouring error: distance from fk(y[n]) to the whole reference
+        polyline fk(r) (not only to its part inside the window).
+    """
+    r, y = _pair(reference, actual)
+    first, stop = _check_window(window, r.shape[0])
+    pr = _fk(fk, r, 'reference')
+    py = _fk(fk, y, 'actual')
+    sync = np.linalg.norm(pr - py, axis=1)
+    contour = contouring_distance(py, pr)
+    s, c = sync[first:stop], contour[first:stop]
+    return CartesianError(sync=sync, sync_rms=float(np.sqrt(np.mean(s * s))),
+                          sync_max=float(np.max(s)), contour=contour,
+                          contour_rms=float(np.sqrt(np.mean(c * c))),
+                          contour_max=float(np.max(c)), window=(first, stop))
