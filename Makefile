@@ -32,7 +32,7 @@ build: $(WS)/install/.build.stamp
 
 $(WS)/install/.build.stamp: $(VENV)/.requirements.stamp $(PKG_SOURCES)
 	cd $(WS) && source ../$(VENV)/bin/activate && \
-	  colcon --log-base log build --symlink-install --event-handlers console_cohesion- summary+ 
+	  colcon --log-base log build --symlink-install --event-handlers console_direct- console_start_end-
 	@touch $@
 
 demo: build

@@ -1,0 +1,1 @@
+"""Pipeline runner, rosbag2 (MCAP) recorder, replay and report for the feedforward servo pipeline."""

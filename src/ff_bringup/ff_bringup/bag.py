@@ -1,0 +1,77 @@
+"""rosbag2 bags of the pipeline: the one place that knows their layout.
+
+Bags are written and read with the ``rosbags`` library in rosbag2's own
+layout (``metadata.yaml`` + one ``.mcap`` file, metadata version 9, the
+Jazzy typestore), so ``ros2 bag info|play`` and MCAP viewers read them.
+
+Conventions of a pipeline bag:
+
+* Topics (default names; the recorder records whatever it is told):
+  ``/taught_data`` (trajectory_msgs/JointTrajectory), ``/reference_path``
+  (nav_msgs/Path), ``/modified_taught_data``, ``/joint_states``,
+  ``/control_input`` (sensor_msgs/JointState, w in the velocity field),
+  ``/diagnostics`` and ``/parameter_events``.
+* ``custom_data`` in metadata.yaml holds the run's configuration:
+  ``ff_pipeline.parameters`` (JSON: node name -> parameter -> value),
+  ``ff_pipeline.selection`` (JSON: the compensator's last selection summary),
+  ``ff_pipeline.scenario`` (the planner's scenario file, YAML text) and
+  ``ff_pipeline.recorder`` (JSON: recorder version and settings).
+* MCAP chunks are zstd-compressed.
+
+This module imports no rclpy.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
+                                QosReliability, QosTime)
+from rosbags.typesys import Stores, get_typestore
+
+__all__ = ['TYPESTORE', 'DEFAULT_TOPICS', 'CUSTOM_KEYS', 'qos_from_rclpy', 'BagError']
+
+#: Jazzy's message definitions (rosbag2 metadata version 9 stores their RIHS01 hashes).
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+DEFAULT_TOPICS = ('/taught_data', '/reference_path', '/modified_taught_data',
+                  '/joint_states', '/control_input', '/diagnostics', '/parameter_events')
+
+CUSTOM_KEYS = {
+    'parameters': 'ff_pipeline.parameters',
+    'selection': 'ff_pipeline.selection',
+    'scenario': 'ff_pipeline.scenario',
+    'recorder': 'ff_pipeline.recorder',
+}
+
+_INFINITE_NS = 0x7FFF_FFFF_FFFF_FFFF
+
+
+class BagError(RuntimeError):
+    """A bag cannot be opened or read; the message names the path and the cause."""
+
+
+def _qos_time(duration: Any) -> QosTime:
+    ns = int(getattr(duration, 'nanoseconds', 0))
+    if ns <= 0 or ns >= _INFINITE_NS:
+        # rosbag2 writes "infinite" (and the unset default) as this pair.
+        ns = _INFINITE_NS if ns >= _INFINITE_NS else 0
+    return QosTime(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+
+def qos_from_rclpy(profile: Any) -> Qos:
+    """Convert an rclpy QoSProfile (as offered by a publisher) to a rosbags Qos.
+
+    rmw's enum values are the ones rosbags uses, so the conversion is by value.
+    """
+    return Qos(
+        history=QosHistory(int(profile.history)),
+        depth=int(profile.depth),
+        reliability=QosReliability(int(profile.reliability)),
+        durability=QosDurability(int(profile.durability)),
+        deadline=_qos_time(profile.deadline),
+        lifespan=_qos_time(profile.lifespan),
+        liveliness=QosLiveliness(int(profile.liveliness)),
+        liveliness_lease_duration=_qos_time(profile.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
+    )

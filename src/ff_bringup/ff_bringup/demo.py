@@ -1,0 +1,133 @@
+"""The demo: the paper's reference scenario through the whole pipeline (``make demo``).
+
+Starts the planner, compensator, servo simulator and recorder as separate
+processes, runs the reference scenario to the end, stops them all, and
+prints one screen: the selection summary, stream timing, tracking and
+Cartesian errors, peak |w|, saturated samples and the bag's path.
+
+Exit code 0 only if the run completed with every sample delivered (the
+bag holds N commands and N servo answers for N taught samples).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any, Sequence
+
+import numpy as np
+
+from .pipeline import PipelineResult, run_pipeline
+from .record import default_bag_path
+from .run_data import RunData, RunMetrics, evaluate, load_run
+
+__all__ = ['main', 'format_report']
+
+
+def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog='ros2 run ff_bringup demo',
+        description='Run the reference scenario through planner, compensator, servo simulator '
+                    'and recorder (separate processes), then print the results.')
+    parser.add_argument('--output', default=None,
+                        help='bag directory to create (default: $FF_BAGS_DIR or ./bags, '
+                             '/demo_<UTC time>)')
+    parser.add_argument('--selection', choices=('paper', 'exact', 'none'), default='paper',
+                        help='pole selection of the compensator (default: paper)')
+    parser.add_argument('--discretization', choices=('zoh', 'tustin'), default='zoh',
+                        help='discretization of F(s) (default: zoh)')
+    parser.add_argument('--pole', type=float, default=0.0,
+                        help='fixed pole mu [1/s] (< 0) instead of the selection')
+    parser.add_argument('--w-max', type=float, default=0.7,
+                        help='control-input limit w_m [rad/s] of compensator and servo (default 0.7)')
+    parser.add_argument('--scenario', default='',
+                        help='planner scenario YAML (default: the paper reference scenario)')
+    parser.add_argument('--timeout', type=float, default=120.0,
+                        help='abandon the run after this many seconds (default 120)')
+    args = parser.parse_args(argv)
+    if args.pole > 0:
+        parser.error(f'--pole must be < 0 (or 0 to select), got {args.pole}')
+    if not args.w_max > 0:
+        parser.error(f'--w-max must be > 0, got {args.w_max}')
+    return args
+
+
+def _fmt_joints(values: np.ndarray, names: Sequence[str], scale: float = 1.0,
+                fmt: str = '.4f') -> str:
+    return '  '.join(f'{n} {v * scale if scale != 1.0 else v:{fmt}}'
+                     for n, v in zip(names, values))
+
+
+def format_report(run: RunData, metrics: RunMetrics, result: PipelineResult | None = None) -> str:
+    """The demo's (and the report's) one-screen summary of a run."""
+    names = run.joint_names
+    lines = ['', '=== ff_compensator pipeline run ===']
+    sel = run.selection
+    if sel:
+        lines.append('selection (from the compensator):')
+        skip = {'node', 'message'}
+        width = max(len(k) for k in sel if k not in skip) if len(sel) > 2 else 10
+        lines += [f'  {k:<{width}}  {v}' for k, v in sel.items() if k not in skip]
+    else:
+        lines.append('selection: not recorded in this bag')
+    lines.append('stream:')
+    if result is not None:
+        lines.append(f'  delivered          {result.published}/{result.total} samples streamed, '
+                     f'{result.answered} answered by the servo')
+        lines.append(f'  lateness           {result.late} late (> T/2), max '
+                     f'{result.max_lateness_ms:.2f} ms, p99 {result.p99_lateness_ms:.2f} ms')
+    lines.append(f'  in the bag         {metrics.n_taught} taught, {metrics.n_commands} commands, '
+                 f'{metrics.n_states} joint states')
+    lines.append('tracking (r - y):')
+    lines.append(f'  RMS error [mrad]   {_fmt_joints(metrics.rms_error, names, 1e3, ".3f")}')
+    lines.append(f'  max error [mrad]   {_fmt_joints(metrics.max_error, names, 1e3, ".3f")}')
+    if metrics.cartesian_rms is not None:
+        lines.append(f'  Cartesian [mm]     RMS {metrics.cartesian_rms * 1e3:.3f}  '
+                     f'max {metrics.cartesian_max * 1e3:.3f}  (time-synchronous |p_r - p_y|)')
+        lines.append(f'  contouring [mm]    RMS {metrics.contour_rms * 1e3:.3f}  '
+                     f'max {metrics.contour_max * 1e3:.3f}  (distance to the reference path)')
+    lines.append('control input:')
+    lines.append(f'  peak |w| [rad/s]   {_fmt_joints(metrics.peak_w, names)}  '
+                 f'(w_max {metrics.w_max:g})')
+    lines.append(f'  saturated samples  {_fmt_joints(metrics.saturated, names, fmt="d")}')
+    lines.append(f'bag: {run.path}')
+    return '\n'.join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run ff_bringup demo``."""
+    from rclpy.utilities import remove_ros_args
+
+    args = _parse(remove_ros_args(list(sys.argv[1:] if argv is None else argv)))
+    bag = args.output or default_bag_path('demo')
+    comp: dict[str, Any] = {'selection': args.selection, 'discretization': args.discretization,
+                            'pole': args.pole, 'w_max': args.w_max}
+    planner = {'scenario': args.scenario} if args.scenario else {}
+    tty = sys.stderr.isatty()
+
+    def progress(line: str) -> None:
+        print(('\r' if tty else '') + '  ' + line, end='' if tty else '\n', file=sys.stderr,
+              flush=True)
+
+    print(f'running the reference scenario -> {bag}', file=sys.stderr)
+    result = run_pipeline(bag, compensator=comp, servo={'w_max': args.w_max}, planner=planner,
+                          timeout=args.timeout, progress=progress)
+    if tty:
+        print(file=sys.stderr)
+    if result.error:
+        print(f'error: {result.error}', file=sys.stderr)
+    try:
+        run = load_run(bag)
+    except Exception as exc:  # noqa: BLE001 - reported, never a traceback
+        print(f'error: no usable bag at {bag}: {exc}', file=sys.stderr)
+        return 1
+    metrics = evaluate(run)
+    print(format_report(run, metrics, result))
+    ok = result.completed and metrics.complete and not result.error
+    print('result: ' + ('OK, every sample delivered' if ok else
+                        'FAILED, the run did not deliver every sample'))
+    return 0 if ok else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

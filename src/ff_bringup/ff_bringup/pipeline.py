@@ -1,0 +1,251 @@
+"""Start the pipeline's nodes as separate processes, as launch would, and stop them all.
+
+:func:`run_pipeline` starts the servo simulator, the recorder, the
+compensator and the planner (in that order, so every subscriber exists
+before the stream starts), follows the run on /diagnostics and
+/control_input, and stops every process cleanly once the compensator reports
+its stream complete and the servo has answered every sample. The demo,
+``make table1`` and the pipeline tests use it.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+__all__ = ['NodeSpec', 'PipelineResult', 'run_pipeline', 'executable', 'ros_args',
+           'fresh_domain_env']
+
+
+def executable(package: str, name: str) -> str:
+    """Path of an installed executable, found through the ament index (as ``ros2 run``)."""
+    from ament_index_python.packages import get_package_prefix
+
+    path = Path(get_package_prefix(package)) / 'lib' / package / name
+    if not os.access(path, os.X_OK):
+        raise FileNotFoundError(f'no executable {name!r} in package {package!r} ({path})')
+    return str(path)
+
+
+def _param(value: Any) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, (list, tuple)):
+        return '[' + ','.join(_param(v) for v in value) + ']'
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def ros_args(params: Mapping[str, Any], remaps: Mapping[str, str] | None = None) -> list[str]:
+    """``--ros-args -p name:=value ... -r from:=to ...`` for a parameter and remap mapping."""
+    args = ['--ros-args']
+    for k, v in params.items():
+        args += ['-p', f'{k}:={_param(v)}']
+    for k, v in (remaps or {}).items():
+        args += ['-r', f'{k}:={v}']
+    return args
+
+
+def fresh_domain_env(base: Mapping[str, str] | None = None) -> dict[str, str]:
+    """``base`` (default os.environ) with localhost-only discovery, and a fresh
+    ROS_DOMAIN_ID unless one is set."""
+    env = dict(os.environ if base is None else base)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    if not env.get('ROS_DOMAIN_ID'):
+        env['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(102, 200))
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One process of the pipeline."""
+
+    name: str
+    package: str
+    executable: str
+    params: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class PipelineResult:
+    """What happened in one run."""
+
+    bag: Path
+    log_dir: Path
+    completed: bool = False
+    total: int = 0
+    published: int = 0
+    answered: int = 0
+    late: int = 0
+    max_lateness_ms: float = 0.0
+    p99_lateness_ms: float = 0.0
+    error: str = ''
+    returncodes: dict[str, int | None] = field(default_factory=dict)
+    elapsed: float = 0.0
+
+
+class _Monitor:
+    """A small in-process node that follows the run (diagnostics, answered samples)."""
+
+    def __init__(self, env: Mapping[str, str]) -> None:
+        os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        self.node = rclpy.create_node('pipeline_monitor', context=self.context)
+        self.stream: dict[str, str] = {}
+        self.errors: list[str] = []
+        self.answered = 0
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
+        self.node.create_subscription(
+            JointState, 'control_input', self._on_input,
+            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def _on_diag(self, msg: Any) -> None:
+        for status in msg.status:
+            if status.name.endswith(': stream') and status.hardware_id == 'ff_compensator':
+                self.stream = {kv.key: kv.value for kv in status.values}
+            if status.level == b'\x02' and 'rejected' in status.message:
+                self.errors.append(status.message)
+
+    def _on_input(self, msg: Any) -> None:
+        self.answered += 1
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=max(0.0, min(0.05, end - time.monotonic())))
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.try_shutdown(context=self.context)
+
+
+def _stop(procs: Mapping[str, subprocess.Popen], names: list[str], timeout: float = 10.0) -> None:
+    for name in names:
+        proc = procs[name]
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + timeout
+    for name in names:
+        proc = procs[name]
+        try:
+            proc.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def run_pipeline(bag: str | Path, *, compensator: Mapping[str, Any] | None = None,
+                 servo: Mapping[str, Any] | None = None,
+                 planner: Mapping[str, Any] | None = None,
+                 timeout: float = 120.0, log_dir: str | Path | None = None,
+                 env: Mapping[str, str] | None = None,
+                 progress: Callable[[str], None] | None = None) -> PipelineResult:
+    """Run planner, compensator, servo simulator and recorder until the stream is done.
+
+    Parameters
+    ----------
+    bag : path
+        Bag directory to create (must not exist).
+    compensator, servo, planner : mapping, optional
+        Extra ROS parameters of each node.
+    timeout : float
+        Seconds before the run is abandoned (processes are stopped either way).
+    log_dir : path, optional
+        Where each process's output goes (default ``log/<bag name>``).
+    env : mapping, optional
+        Environment of the processes (default :func:`fresh_domain_env`).
+    progress : callable, optional
+        Called with a one-line status about twice a second.
+    """
+    bag = Path(bag)
+    if bag.exists():
+        raise FileExistsError(f'bag directory already exists: {bag}')
+    env = fresh_domain_env(env)
+    logs = Path(log_dir) if log_dir is not None else Path('log') / bag.name
+    logs.mkdir(parents=True, exist_ok=True)
+    # Subscribers first: the servo and the recorder, then the compensator (which waits for
+    # both to match its command stream), then the planner that triggers the run.
+    specs = [
+        NodeSpec('servo_sim', 'servo_sim', 'node', {'mode': 'lockstep', **(servo or {})}),
+        NodeSpec('recorder', 'ff_bringup', 'record', {'output': str(bag)}),
+        NodeSpec('ff_compensator', 'ff_compensator', 'node',
+                 {'wait_for_subscribers': 2, 'start_delay': 0.5, **(compensator or {})}),
+        NodeSpec('trajectory_planner', 'trajectory_planner', 'node', dict(planner or {})),
+    ]
+    result = PipelineResult(bag=bag, log_dir=logs)
+    procs: dict[str, subprocess.Popen] = {}
+    monitor = _Monitor(env)
+    t_start = time.monotonic()
+    try:
+        for spec in specs:
+            out = open(logs / f'{spec.name}.log', 'wb')  # noqa: SIM115 - closed by the child
+            procs[spec.name] = subprocess.Popen(
+                [executable(spec.package, spec.executable), *ros_args(spec.params)],
+                env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+            out.close()
+            monitor.spin_for(0.3 if spec.name != 'trajectory_planner' else 0.0)
+        last_report = 0.0
+        while time.monotonic() - t_start < timeout:
+            monitor.spin_for(0.1)
+            s = monitor.stream
+            total = int(s.get('total', 0) or 0)
+            result.total, result.published = total, int(s.get('published', 0) or 0)
+            result.answered = monitor.answered
+            if monitor.errors:
+                result.error = monitor.errors[-1]
+                break
+            dead = [n for n, p in procs.items() if p.poll() is not None]
+            if dead:
+                result.error = f'process exited early: {", ".join(dead)} (logs in {logs})'
+                break
+            if progress is not None and time.monotonic() - last_report > 0.5:
+                last_report = time.monotonic()
+                state = s.get('state', 'starting')
+                progress(f'{state:>9}: {result.published}/{total or "?"} samples streamed, '
+                         f'{result.answered} answered by the servo')
+            if s.get('state') in ('complete', 'stopped') and monitor.answered >= total > 0:
+                result.completed = s.get('state') == 'complete'
+                break
+        else:
+            result.error = f'timed out after {timeout:.0f} s (logs in {logs})'
+        s = monitor.stream
+        result.late = int(s.get('late', 0) or 0)
+        result.max_lateness_ms = float(s.get('max lateness [ms]', 0.0) or 0.0)
+        result.p99_lateness_ms = float(s.get('p99 lateness [ms]', 0.0) or 0.0)
+        monitor.spin_for(0.5)    # let the recorder take the last samples
+    finally:
+        if procs:
+            # The recorder first, so it closes the bag while its publishers still exist.
+            if 'recorder' in procs:
+                _stop(procs, ['recorder'])
+            _stop(procs, [n for n in procs if n != 'recorder'])
+        result.returncodes = {n: p.returncode for n, p in procs.items()}
+        monitor.close()
+        result.elapsed = time.monotonic() - t_start
+    if result.returncodes.get('recorder') not in (0, None) and not result.error:
+        result.error = f'recorder exited with {result.returncodes["recorder"]} (logs in {logs})'
+    return result
+
+
+if __name__ == '__main__':  # pragma: no cover - manual use
+    sys.exit('use `ros2 run ff_bringup demo`')

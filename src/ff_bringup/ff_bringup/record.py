@@ -1,0 +1,261 @@
+"""Record the pipeline into a rosbag2 bag, MCAP storage (``ros2 run ff_bringup record``).
+
+* Subscribes *raw* and writes the CDR bytes unchanged (re-serializing rclpy
+  messages can produce bytes that rosbags rejects), timestamped on receipt
+  as ``ros2 bag record`` does.
+* Each topic is subscribed once a publisher appears, with a QoS compatible
+  with every publisher (transient_local when they all offer it, so the
+  latched ``taught_data`` is caught whenever the recorder starts), and the
+  publishers' offered QoS goes into metadata.yaml, as rosbag2 does.
+* metadata version 9 (what Jazzy's rosbag2 writes), zstd chunk compression.
+* The run's configuration goes into ``custom_data``: every parameter of the
+  pipeline nodes (queried when they appear, kept current from
+  /parameter_events), the compensator's selection summary (from
+  /diagnostics) and the planner's scenario file.
+* Durability: the open MCAP chunk is closed and flushed every
+  ``flush_period`` seconds, so a recorder killed with SIGKILL loses at most
+  the messages of that last period (see docs/bags.md for recovery).
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterEvent, ParameterType
+from rcl_interfaces.srv import GetParameters, ListParameters
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import parameter_value_to_python
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+from rosbags.rosbag2.writer import WriterError
+
+from .bag import CUSTOM_KEYS, DEFAULT_TOPICS, TYPESTORE, qos_from_rclpy
+
+__all__ = ['RecorderNode', 'main', 'default_bag_path']
+
+PIPELINE_NODES = ('trajectory_planner', 'ff_compensator', 'servo_sim')
+
+
+def default_bag_path(prefix: str = 'run') -> str:
+    """``$FF_BAGS_DIR`` (default ``./bags``) / ``<prefix>_<UTC timestamp>``."""
+    base = os.environ.get('FF_BAGS_DIR', 'bags')
+    return str(Path(base) / time.strftime(f'{prefix}_%Y%m%d_%H%M%S', time.gmtime()))
+
+
+def _msg_class(msgtype: str) -> Any:
+    pkg, kind, name = msgtype.split('/')
+    return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
+
+
+class RecorderNode(Node):
+    """Record topics into a rosbag2/MCAP bag until shut down.
+
+    Parameters
+    ----------
+    node_name : str
+        Default ``'recorder'``.
+    **kwargs
+        Passed to :class:`rclpy.node.Node`.
+    """
+
+    def __init__(self, node_name: str = 'recorder', **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        strings = ParameterType.PARAMETER_STRING_ARRAY
+        self.declare_parameter('output', '', ParameterDescriptor(
+            type=ParameterType.PARAMETER_STRING, read_only=True,
+            description='bag directory to create; empty = $FF_BAGS_DIR/run_<UTC time>'))
+        self.declare_parameter('topics', list(DEFAULT_TOPICS), ParameterDescriptor(
+            type=strings, read_only=True, description='topics to record'))
+        self.declare_parameter('nodes', list(PIPELINE_NODES), ParameterDescriptor(
+            type=strings, read_only=True,
+            description='nodes whose parameters are stored in the bag'))
+        self.declare_parameter('flush_period', 1.0, ParameterDescriptor(
+            type=ParameterType.PARAMETER_DOUBLE, read_only=True,
+            description='close and flush the open MCAP chunk this often [s]'))
+
+        output = self.get_parameter('output').value or default_bag_path()
+        self.path = Path(output)
+        self.topics = [t if t.startswith('/') else '/' + t
+                       for t in self.get_parameter('topics').value]
+        self.node_names = list(self.get_parameter('nodes').value)
+        flush_period = float(self.get_parameter('flush_period').value)
+        if not flush_period > 0:
+            raise ValueError(f'flush_period must be > 0 s, got {flush_period!r}')
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self.writer.open()
+        self._closed = False
+        self.counts: dict[str, int] = {}
+        self._subs: dict[str, Any] = {}
+        self.parameters: dict[str, dict[str, Any]] = {}
+        self.selection: dict[str, str] = {}
+        self._param_requests: dict[str, Any] = {}
+        self.create_timer(0.1, self._discover)
+        self.create_timer(flush_period, self._flush)
+        self.get_logger().info(f'recording {", ".join(self.topics)} into {self.path}')
+
+    # -- topics -----------------------------------------------------------------------
+    def _discover(self) -> None:
+        types = dict(self.get_topic_names_and_types())
+        for topic in self.topics:
+            if topic in self._subs or topic not in types:
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue
+            msgtype = types[topic][0]
+            offered = [p.qos_profile for p in publishers]
+            reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+            latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+            qos = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST, depth=max(1000, *(q.depth for q in offered)),
+                reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+            try:
+                conn = self.writer.add_connection(
+                    topic, msgtype, typestore=TYPESTORE,
+                    offered_qos_profiles=[qos_from_rclpy(q) for q in offered])
+                cls = _msg_class(msgtype)
+            except (WriterError, KeyError, ImportError, AttributeError, ValueError) as exc:
+                self.get_logger().error(f'cannot record {topic} ({msgtype}): {exc}',
+                                        throttle_duration_sec=5.0)
+                continue
+            self.counts[topic] = 0
+            self._subs[topic] = self.create_subscription(
+                cls, topic, self._writer_for(topic, conn, msgtype), qos, raw=True)
+            self.get_logger().info(f'recording {topic} [{msgtype}]')
+        self._query_parameters()
+
+    def _writer_for(self, topic: str, conn: Any, msgtype: str) -> Callable[[bytes], None]:
+        inspect = {'diagnostic_msgs/msg/DiagnosticArray': self._on_diagnostics,
+                   'rcl_interfaces/msg/ParameterEvent': self._on_parameter_event}.get(msgtype)
+
+        def write(data: bytes) -> None:
+            if self._closed:
+                return
+            self.writer.write(conn, self.get_clock().now().nanoseconds, data)
+            self.counts[topic] += 1
+            if inspect is not None:
+                inspect(data)
+        return write
+
+    # -- configuration ----------------------------------------------------------------
+    def _on_diagnostics(self, data: bytes) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        for status in deserialize_message(data, DiagnosticArray).status:
+            if status.name.endswith(': selection') and status.values:
+                self.selection = {'node': status.hardware_id, 'message': status.message,
+                                  **{kv.key: kv.value for kv in status.values}}
+
+    def _on_parameter_event(self, data: bytes) -> None:
+        event = deserialize_message(data, ParameterEvent)
+        name = event.node.lstrip('/')
+        if name in self.parameters:
+            for p in list(event.new_parameters) + list(event.changed_parameters):
+                self.parameters[name][p.name] = parameter_value_to_python(p.value)
+
+    def _query_parameters(self) -> None:
+        present = {n.lstrip('/') for n in self.get_node_names()}
+        for name in self.node_names:
+            if name in self.parameters or name in self._param_requests or name not in present:
+                continue
+            client = self.create_client(ListParameters, f'/{name}/list_parameters')
+            if not client.service_is_ready():
+                self.destroy_client(client)
+                continue
+            self._param_requests[name] = client
+            future = client.call_async(ListParameters.Request())
+            future.add_done_callback(lambda f, n=name: self._on_list(n, f))
+
+    def _on_list(self, name: str, future: Any) -> None:
+        names = list(future.result().result.names)
+        client = self.create_client(GetParameters, f'/{name}/get_parameters')
+        self._param_requests[name] = (self._param_requests[name], client)
+        future = client.call_async(GetParameters.Request(names=names))
+        future.add_done_callback(lambda f: self._on_get(name, names, f))
+
+    def _on_get(self, name: str, names: list[str], future: Any) -> None:
+        values = future.result().values
+        self.parameters[name] = {n: parameter_value_to_python(v) for n, v in zip(names, values)}
+        self.get_logger().info(f'stored {len(names)} parameters of /{name}')
+
+    def _scenario_text(self) -> str | None:
+        path = self.parameters.get('trajectory_planner', {}).get('scenario')
+        if not path:
+            try:
+                from trajectory_planner.scenario import default_scenario_path
+                path = str(default_scenario_path())
+            except (ImportError, AttributeError, OSError):
+                return None
+        try:
+            return Path(path).read_text(encoding='utf-8')
+        except OSError:
+            return None
+
+    # -- storage ----------------------------------------------------------------------
+    def _flush(self) -> None:
+        # rosbags closes a chunk only once it holds 1 MiB; closing it on a period
+        # bounds what a SIGKILL can lose (pinned rosbags 0.11: McapWriter API).
+        storage = self.writer.storage
+        if self._closed or storage is None:
+            return
+        chunk = getattr(storage, 'chunk', None)
+        if chunk is not None and chunk.msgs:
+            storage.close_chunk()
+        storage.bio.flush()
+
+    def close(self) -> None:
+        """Store the configuration in custom_data and close the bag (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        custom = {
+            'parameters': json.dumps(self.parameters, sort_keys=True),
+            'selection': json.dumps(self.selection),
+            'recorder': json.dumps({'topics': self.topics, 'counts': self.counts,
+                                    'tool': 'ff_bringup record'}, sort_keys=True),
+        }
+        scenario = self._scenario_text()
+        if scenario is not None:
+            custom['scenario'] = scenario
+        for key, value in custom.items():
+            self.writer.set_custom_data(CUSTOM_KEYS[key], value)
+        self.writer.close()
+        total = sum(self.counts.values())
+        self.get_logger().info(f'bag closed: {self.path} ({total} messages: '
+                               + ', '.join(f'{t} {c}' for t, c in self.counts.items()) + ')')
+
+    def destroy_node(self) -> None:
+        """Close the bag, then destroy the node."""
+        self.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Entry point of ``ros2 run ff_bringup record``."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = RecorderNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,250 @@
+"""Turn a pipeline bag into arrays and the numbers users compare runs by.
+
+:func:`load_run` reads a bag (ours, a replay's, or one recorded with Jazzy's
+own rosbag2 in a real cell) into a :class:`RunData`; :func:`evaluate`
+computes the tracking and Cartesian errors, peak |w| and saturated samples
+with the core's evaluation helpers. No rclpy: works without a ROS graph.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+from rosbags.rosbag2 import Reader
+
+from ff_compensator.evaluation import cartesian_error, saturated_samples, tracking_error
+from ff_compensator.taught import TrajectoryError, from_joint_trajectory
+
+from .bag import CUSTOM_KEYS, TYPESTORE, BagError
+
+__all__ = ['RunData', 'RunMetrics', 'load_run', 'evaluate', 'forward_kinematics']
+
+_JOINT_STATE = 'sensor_msgs/msg/JointState'
+
+
+@dataclass(frozen=True)
+class Stream:
+    """One JointState topic: stamps (ns), positions and velocities, columns in joint order."""
+
+    stamps: NDArray[np.int64]
+    position: NDArray[np.float64]
+    velocity: NDArray[np.float64]
+
+    @property
+    def count(self) -> int:
+        """Number of messages."""
+        return int(self.stamps.size)
+
+
+@dataclass(frozen=True)
+class RunData:
+    """Everything a pipeline bag holds, as arrays.
+
+    Attributes
+    ----------
+    path : Path
+    joint_names : tuple of str
+    period : float
+        T in s (from taught_data).
+    taught : ndarray (N, J)
+        r[n] in rad.
+    commands, states, inputs : Stream
+        modified_taught_data (u), joint_states (y, y'), control_input (w in velocity).
+    counts : dict
+        Messages per topic.
+    parameters, selection : dict
+        From custom_data (empty if the recorder did not store them).
+    scenario_text : str or None
+        The planner's scenario file.
+    """
+
+    path: Path
+    joint_names: tuple[str, ...]
+    period: float
+    taught: NDArray[np.float64]
+    commands: Stream
+    states: Stream
+    inputs: Stream
+    counts: dict[str, int]
+    parameters: dict[str, dict[str, Any]] = field(default_factory=dict)
+    selection: dict[str, str] = field(default_factory=dict)
+    scenario_text: str | None = None
+
+    def parameter(self, node: str, name: str, default: Any = None) -> Any:
+        """A recorded node parameter, or ``default``."""
+        return self.parameters.get(node, {}).get(name, default)
+
+
+def _stream(messages: list[Any], names: tuple[str, ...], topic: str) -> Stream:
+    n, j = len(messages), len(names)
+    stamps = np.empty(n, dtype=np.int64)
+    pos = np.full((n, j), np.nan)
+    vel = np.full((n, j), np.nan)
+    for i, msg in enumerate(messages):
+        stamps[i] = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        order = [list(msg.name).index(name) if name in msg.name else -1 for name in names]
+        if -1 in order:
+            raise BagError(f'{topic}: message {i} names {list(msg.name)}, expected {list(names)}')
+        if len(msg.position):
+            pos[i] = np.asarray(msg.position)[order]
+        if len(msg.velocity):
+            vel[i] = np.asarray(msg.velocity)[order]
+    idx = np.argsort(stamps, kind='stable')
+    return Stream(stamps[idx], pos[idx], vel[idx])
+
+
+def load_run(path: str | Path, *, taught_topic: str = '/taught_data',
+             command_topic: str = '/modified_taught_data', state_topic: str = '/joint_states',
+             input_topic: str = '/control_input') -> RunData:
+    """Read a pipeline bag.
+
+    Raises
+    ------
+    BagError
+        The bag is missing, truncated or corrupt, or lacks taught data.
+    """
+    path = Path(path)
+    wanted = {taught_topic: [], command_topic: [], state_topic: [], input_topic: []}
+    try:
+        with Reader(path) as reader:
+            counts = {c.topic: c.msgcount for c in reader.connections}
+            custom = _custom_data(path)
+            conns = [c for c in reader.connections if c.topic in wanted]
+            for conn, _, raw in reader.messages(connections=conns):
+                wanted[conn.topic].append(TYPESTORE.deserialize_cdr(raw, conn.msgtype))
+    except BagError:
+        raise
+    except Exception as exc:  # rosbags raises several types for truncated/corrupt files
+        raise BagError(f'cannot read bag {path}: {type(exc).__name__}: {exc}') from exc
+    if not wanted[taught_topic]:
+        raise BagError(f'bag {path} has no {taught_topic} message')
+    traj = wanted[taught_topic][-1]
+    params = json.loads(custom.get(CUSTOM_KEYS['parameters'], '{}') or '{}')
+    period = float(params.get('ff_compensator', {}).get('period', 0.0)) or _grid_period(traj)
+    try:
+        taught = from_joint_trajectory(traj, period)
+    except TrajectoryError as exc:
+        raise BagError(f'bag {path}: {taught_topic} is invalid: {exc}') from exc
+    names = taught.joint_names
+    return RunData(
+        path=path, joint_names=names, period=period, taught=taught.positions,
+        commands=_stream(wanted[command_topic], names, command_topic),
+        states=_stream(wanted[state_topic], names, state_topic),
+        inputs=_stream(wanted[input_topic], names, input_topic),
+        counts=counts, parameters=params,
+        selection=json.loads(custom.get(CUSTOM_KEYS['selection'], '{}') or '{}'),
+        scenario_text=custom.get(CUSTOM_KEYS['scenario']))
+
+
+def _custom_data(path: Path) -> dict[str, str]:
+    """custom_data of a bag directory's metadata.yaml ({} if it has none)."""
+    meta = path / 'metadata.yaml' if path.is_dir() else path.with_name('metadata.yaml')
+    if not meta.is_file():
+        return {}
+    info = (yaml.safe_load(meta.read_text(encoding='utf-8')) or {}).get(
+        'rosbag2_bagfile_information', {})
+    return dict(info.get('custom_data') or {})
+
+
+def _grid_period(traj: Any) -> float:
+    t = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in traj.points[:2]]
+    return round(t[1] - t[0], 9) if len(t) == 2 else 0.002
+
+
+def forward_kinematics(run: RunData) -> Callable[[np.ndarray], np.ndarray] | None:
+    """FK of the arm in the run's scenario, or None when the bag has no scenario."""
+    if not run.scenario_text:
+        return None
+    from trajectory_planner.kinematics import forward
+    from trajectory_planner.scenario import scenario_from_dict
+
+    scenario = scenario_from_dict(yaml.safe_load(run.scenario_text))
+    return lambda q: forward(q, scenario.geometry)
+
+
+@dataclass(frozen=True)
+class RunMetrics:
+    """The numbers of one run (SI units: rad, rad/s, m)."""
+
+    n_taught: int
+    n_commands: int
+    n_states: int
+    complete: bool
+    rms_error: NDArray[np.float64]
+    max_error: NDArray[np.float64]
+    peak_w: NDArray[np.float64]
+    saturated: NDArray[np.int64]
+    w_max: float
+    cartesian_rms: float | None
+    cartesian_max: float | None
+    contour_rms: float | None
+    contour_max: float | None
+    window_contour_rms: float | None
+    y: NDArray[np.float64]
+    w: NDArray[np.float64]
+    cartesian_error: NDArray[np.float64] | None
+
+
+def _on_grid(run: RunData, stream: Stream, column: str) -> NDArray[np.float64]:
+    """Stream values on the taught grid (sample n at stamp t0 + n T; NaN where missing)."""
+    n = run.taught.shape[0]
+    out = np.full((n, len(run.joint_names)), np.nan)
+    if stream.count == 0 or run.commands.count == 0:
+        return out
+    t0 = run.commands.stamps[0]
+    idx = np.rint((stream.stamps - t0) / (run.period * 1e9)).astype(np.int64)
+    ok = (idx >= 0) & (idx < n)
+    out[idx[ok]] = getattr(stream, column)[ok]
+    return out
+
+
+def evaluate(run: RunData, *, window: tuple[float, float] | None = None) -> RunMetrics:
+    """Errors, peak |w| and saturation of a run.
+
+    Parameters
+    ----------
+    run : RunData
+    window : (float, float), optional
+        Interval [start, stop] in s (from the first sample) for the windowed
+        contouring RMS (the paper's Table I uses its interval of maximum
+        deceleration).
+    """
+    n = run.taught.shape[0]
+    y = _on_grid(run, run.states, 'position')
+    w = _on_grid(run, run.inputs, 'velocity')
+    complete = (run.commands.count == n and not np.isnan(y).any() and not np.isnan(w).any())
+    w_max = float(run.parameter('servo_sim', 'w_max', run.parameter('ff_compensator', 'w_max', 0.7)))
+    valid = ~np.isnan(y).any(axis=1)
+    r_v, y_v = run.taught[valid], y[valid]
+    if r_v.shape[0] >= 2:
+        te = tracking_error(r_v, y_v)
+        rms, mx = te.rms, te.max
+    else:
+        rms = mx = np.full(len(run.joint_names), np.nan)
+    w_v = w[~np.isnan(w).any(axis=1)]
+    peak = np.max(np.abs(w_v), axis=0) if w_v.size else np.full(len(run.joint_names), np.nan)
+    sat = (saturated_samples(w_v, w_max) if w_v.shape[0] >= 2
+           else np.zeros(len(run.joint_names), dtype=np.int64))
+    fk = forward_kinematics(run)
+    cart = [None] * 5
+    cerr = None
+    if fk is not None and r_v.shape[0] >= 2:
+        ce = cartesian_error(r_v, y_v, fk)
+        cerr = ce.sync
+        win = None
+        if window is not None:
+            first = int(np.ceil(window[0] / run.period - 1e-9))
+            last = min(int(np.floor(window[1] / run.period + 1e-9)) + 1, r_v.shape[0])
+            win = cartesian_error(r_v, y_v, fk, window=(first, last)).contour_rms
+        cart = [ce.sync_rms, ce.sync_max, ce.contour_rms, ce.contour_max, win]
+    return RunMetrics(n_taught=n, n_commands=run.commands.count, n_states=run.states.count,
+                      complete=bool(complete), rms_error=rms, max_error=mx, peak_w=peak,
+                      saturated=np.asarray(sat), w_max=w_max, cartesian_rms=cart[0],
+                      cartesian_max=cart[1], contour_rms=cart[2], contour_max=cart[3],
+                      window_contour_rms=cart[4], y=y, w=w, cartesian_error=cerr)

@@ -1,0 +1,164 @@
+"""The compensator's configuration: one frozen dataclass, validated in one place.
+
+The node reads its ROS parameters into :class:`CompensatorConfig` and hands it
+to the core; the same :func:`validate` runs at start-up and in the node's
+set-parameters callback, so a value is rejected with the same reason wherever
+it comes from.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields, replace
+from typing import Any, Literal, get_args
+
+from servo_sim.validation import check_positive
+
+__all__ = ['Selection', 'Discretization', 'StartMode', 'CompensatorConfig', 'validate',
+           'ConfigError']
+
+Selection = Literal['paper', 'exact', 'none']
+Discretization = Literal['zoh', 'tustin']
+StartMode = Literal['on_taught_data', 'on_service']
+
+
+class ConfigError(ValueError):
+    """A configuration field has an invalid value; the message names both."""
+
+
+@dataclass(frozen=True)
+class CompensatorConfig:
+    """Everything the compensator needs besides the taught data.
+
+    Attributes
+    ----------
+    kv : float
+        Velocity-loop gain K^v in 1/s (manufacturer setting; paper: 150).
+    kp : float
+        Position-loop gain K^p in 1/s (default Kv/4: critically damped loop).
+    w_max : float
+        Control-input limit w_m in rad/s (eq. 6; paper: 0.7).
+    period : float
+        Sample period T in s of taught data and stream (paper: 0.002).
+    p : float
+        Decay threshold of eq. (21), in (0, 1) (paper: 1e-4, giving eta = 62).
+    selection : {'paper', 'exact', 'none'}
+        'paper': eq. (22) on eq. (19) with Newton-Raphson; 'exact': the
+        fastest pole whose simulated peak |w| stays within w_max; 'none':
+        no compensation (u = r, the uncompensated loop).
+    discretization : {'zoh', 'tustin'}
+        Discretization of F(s) (DESIGN.md 2).
+    pole : float
+        Fixed pole mu in 1/s (< 0) overriding the selection; 0.0 means
+        "select" (ROS parameters cannot be None).
+    mu_fastest, mu_slowest : float
+        Range searched by the selection, in 1/s; 0.0 means the core's default
+        ([-10 Kv, -Kv/2]).
+    joint_names : tuple of str
+        Joints the compensator accepts; empty accepts the taught data's names.
+    qos_depth : int
+        History depth of the command stream; sized so a machine stall of
+        ``qos_depth * period`` seconds loses nothing (default 1000: 2 s).
+    start : {'on_taught_data', 'on_service'}
+        Stream as soon as a valid trajectory is prepared, or on ``~/start``.
+    start_delay : float
+        Seconds between "ready" and the first sample's due time.
+    wait_for_subscribers : int
+        Streaming waits until the command topic has at least this many
+        matched subscriptions (0: do not wait).
+    """
+
+    kv: float = 150.0
+    kp: float = 37.5
+    w_max: float = 0.7
+    period: float = 0.002
+    p: float = 1e-4
+    selection: Selection = 'paper'
+    discretization: Discretization = 'zoh'
+    pole: float = 0.0
+    mu_fastest: float = 0.0
+    mu_slowest: float = 0.0
+    joint_names: tuple[str, ...] = ()
+    qos_depth: int = 1000
+    start: StartMode = 'on_taught_data'
+    start_delay: float = 0.2
+    wait_for_subscribers: int = 0
+
+    @property
+    def mu_range(self) -> tuple[float, float] | None:
+        """(fastest, slowest) in 1/s, or None for the core's default range."""
+        if self.mu_fastest == 0.0 and self.mu_slowest == 0.0:
+            return None
+        fastest = self.mu_fastest or -10.0 * self.kv
+        slowest = self.mu_slowest or -0.5 * self.kv
+        return (fastest, slowest)
+
+    def with_values(self, **values: Any) -> CompensatorConfig:
+        """Return a validated copy with ``values`` replaced."""
+        return validate(replace(self, **values))
+
+
+def _positive(name: str, value: Any) -> str | None:
+    try:
+        check_positive(name, value)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
+def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> str | None:
+    if value not in allowed:
+        return f'{name} must be one of {", ".join(map(repr, allowed))}, got {value!r}'
+    return None
+
+
+def problems(cfg: CompensatorConfig) -> list[str]:
+    """Every reason ``cfg`` is invalid, each naming the field and its value."""
+    out = [_positive(name, getattr(cfg, name)) for name in ('kv', 'kp', 'w_max', 'period')]
+    if not (isinstance(cfg.p, (int, float)) and 0.0 < cfg.p < 1.0):
+        out.append(f'p must be in (0, 1), got {cfg.p!r}')
+    out.append(_choice('selection', cfg.selection, get_args(Selection)))
+    out.append(_choice('discretization', cfg.discretization, get_args(Discretization)))
+    out.append(_choice('start', cfg.start, get_args(StartMode)))
+    for name in ('pole', 'mu_fastest', 'mu_slowest'):
+        value = getattr(cfg, name)
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value <= 0):
+            out.append(f'{name} must be a finite number < 0 (1/s), or 0.0 for the default, '
+                       f'got {value!r}')
+    rng = None
+    try:
+        rng = cfg.mu_range
+    except TypeError:
+        pass
+    if rng is not None and not rng[0] < rng[1]:
+        out.append(f'mu_fastest must be below mu_slowest, got mu range {rng!r}')
+    if isinstance(cfg.period, (int, float)) and cfg.period > 0 \
+            and abs(round(cfg.period * 1e9) - cfg.period * 1e9) > 1e-3:
+        out.append(f'period must be a whole number of nanoseconds, got {cfg.period!r}')
+    names = cfg.joint_names
+    if not all(isinstance(n, str) and n for n in names):
+        out.append(f'joint_names must be non-empty strings, got {list(names)!r}')
+    elif len(set(names)) != len(names):
+        out.append(f'joint_names must be unique, got {list(names)!r}')
+    if isinstance(cfg.qos_depth, bool) or not isinstance(cfg.qos_depth, int) \
+            or cfg.qos_depth < 1:
+        out.append(f'qos_depth must be an integer >= 1, got {cfg.qos_depth!r}')
+    if not (isinstance(cfg.start_delay, (int, float)) and math.isfinite(cfg.start_delay)
+            and cfg.start_delay >= 0):
+        out.append(f'start_delay must be a finite number >= 0 s, got {cfg.start_delay!r}')
+    if isinstance(cfg.wait_for_subscribers, bool) \
+            or not isinstance(cfg.wait_for_subscribers, int) or cfg.wait_for_subscribers < 0:
+        out.append(f'wait_for_subscribers must be an integer >= 0, '
+                   f'got {cfg.wait_for_subscribers!r}')
+    return [p for p in out if p]
+
+
+def validate(cfg: CompensatorConfig) -> CompensatorConfig:
+    """Return ``cfg`` unchanged, or raise :class:`ConfigError` listing every problem."""
+    found = problems(cfg)
+    if found:
+        raise ConfigError('; '.join(found))
+    return cfg
+
+
+FIELD_NAMES = tuple(f.name for f in fields(CompensatorConfig))

@@ -1,0 +1,157 @@
+"""Taught data at the node boundary: validate a JointTrajectory and put it on the T grid.
+
+Works on any object shaped like ``trajectory_msgs/msg/JointTrajectory``
+(rclpy messages, rosbags-deserialized messages, test doubles); it imports no
+ROS package. Every defect raises :class:`TrajectoryError` naming the field,
+the point index and the offending value, so the node can log it and publish
+an ERROR diagnostic while it keeps running.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ['TaughtData', 'TrajectoryError', 'from_joint_trajectory', 'GRID_TOLERANCE']
+
+#: A point whose time_from_start is within this many seconds of n*T counts as
+#: on the grid; a trajectory entirely on the grid is taken as it is.
+GRID_TOLERANCE = 1e-6
+
+
+class TrajectoryError(ValueError):
+    """The taught data is unusable; the message says which field and value."""
+
+
+@dataclass(frozen=True)
+class TaughtData:
+    """Taught data r[n] sampled every ``period``.
+
+    Attributes
+    ----------
+    joint_names : tuple of str
+        Joint order of the columns of ``positions``.
+    period : float
+        Sample period T in s.
+    positions : ndarray, shape (N, J)
+        r[n] in rad, sample n due at ``t_start + n * period``.
+    t_start : float
+        time_from_start of the first sample in s.
+    resampled : bool
+        True if the input was not on the T grid and was interpolated.
+    """
+
+    joint_names: tuple[str, ...]
+    period: float
+    positions: NDArray[np.float64]
+    t_start: float = 0.0
+    resampled: bool = False
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples N."""
+        return int(self.positions.shape[0])
+
+    @property
+    def duration(self) -> float:
+        """(N - 1) T in s."""
+        return (self.n_samples - 1) * self.period
+
+
+def _duration_s(d: Any) -> float:
+    return float(d.sec) + 1e-9 * float(d.nanosec)
+
+
+def from_joint_trajectory(msg: Any, period: float, *,
+                          expected_joints: Sequence[str] = ()) -> TaughtData:
+    """Validate a JointTrajectory and return it as taught data on the T grid.
+
+    Parameters
+    ----------
+    msg : trajectory_msgs/msg/JointTrajectory or alike
+        ``joint_names`` and ``points[i].positions`` / ``time_from_start``.
+    period : float
+        Sample period T in s.
+    expected_joints : sequence of str, optional
+        If given, the trajectory must name exactly these joints (any order);
+        columns are returned in this order.
+
+    Returns
+    -------
+    TaughtData
+
+    Raises
+    ------
+    TrajectoryError
+        Fewer than 2 points, empty, duplicate or unknown joint names, a point
+        whose positions length differs from ``joint_names``, a non-finite
+        position, or non-increasing time_from_start.
+
+    Notes
+    -----
+    A trajectory whose points all lie on the grid ``t_0 + n T`` (within
+    :data:`GRID_TOLERANCE`) with no gaps is used as it is. Any other
+    trajectory is linearly interpolated onto that grid, the way a
+    joint_trajectory_controller interpolates between points; the result
+    ends on the last point's time rounded down to the grid.
+    """
+    names = tuple(msg.joint_names)
+    points = list(msg.points)
+    if not names:
+        raise TrajectoryError('joint_names is empty')
+    if len(set(names)) != len(names):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise TrajectoryError(f'joint_names has duplicates: {dup}')
+    if expected_joints:
+        unknown = [n for n in names if n not in expected_joints]
+        missing = [n for n in expected_joints if n not in names]
+        if unknown or missing:
+            msg_ = (f'joint_names {list(names)} do not match the configured joints '
+                    f'{list(expected_joints)}: unknown {unknown}, missing {missing}')
+            raise TrajectoryError(msg_)
+    if len(points) < 2:
+        raise TrajectoryError(f'points must hold at least 2 samples, got {len(points)}')
+    positions = np.empty((len(points), len(names)))
+    times = np.empty(len(points))
+    for i, pt in enumerate(points):
+        if len(pt.positions) != len(names):
+            msg_ = (f'points[{i}].positions has {len(pt.positions)} values, '
+                    f'joint_names has {len(names)}')
+            raise TrajectoryError(msg_)
+        positions[i] = pt.positions
+        times[i] = _duration_s(pt.time_from_start)
+    bad = np.argwhere(~np.isfinite(positions))
+    if bad.size:
+        i, j = bad[0]
+        msg_ = f'points[{i}].positions[{j}] ({names[j]}) is not finite: {positions[i, j]!r}'
+        raise TrajectoryError(msg_)
+    steps = np.diff(times)
+    if np.any(steps <= 0):
+        i = int(np.argmax(steps <= 0)) + 1
+        msg_ = (f'points[{i}].time_from_start must increase: {times[i]!r} s after '
+                f'{times[i - 1]!r} s')
+        raise TrajectoryError(msg_)
+    if expected_joints:
+        order = [names.index(n) for n in expected_joints]
+        positions = positions[:, order]
+        names = tuple(expected_joints)
+
+    t0 = float(times[0])
+    k = (times - t0) / period
+    on_grid = np.all(np.abs(k - np.round(k)) * period <= GRID_TOLERANCE) \
+        and np.array_equal(np.round(k), np.arange(len(times)))
+    if on_grid:
+        return TaughtData(names, float(period), positions, t0, resampled=False)
+    n = int(math.floor((times[-1] - t0) / period + 1e-9)) + 1
+    if n < 2:
+        msg_ = (f'points span {times[-1] - t0!r} s, shorter than one period '
+                f'({period!r} s)')
+        raise TrajectoryError(msg_)
+    grid = t0 + period * np.arange(n)
+    resampled = np.column_stack([np.interp(grid, times, positions[:, j])
+                                 for j in range(len(names))])
+    return TaughtData(names, float(period), resampled, t0, resampled=True)

@@ -1,0 +1,79 @@
+"""Declare a node's ROS parameters from a frozen config dataclass, and read them back.
+
+One helper for every node of the pipeline (servo_sim is the package the others
+build on): each parameter's default and type come from the dataclass field,
+its description and read-only flag from a spec dict, so the declaration block,
+the dataclass and the README table cannot drift apart.
+
+Floating-point parameters accept integers too (``-p kv:=150`` is what people
+type); they are converted to float when read. A value of the wrong kind
+(e.g. a string for a gain) is left to the config's validator, whose message
+names the field and the value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Iterable, Mapping
+
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.node import Node
+
+__all__ = ['declare_config', 'read_config_values', 'changed_values']
+
+_TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+
+
+def _ros_value(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value
+
+
+def declare_config(node: Node, defaults: Any, spec: Mapping[str, tuple[str, bool]]) -> None:
+    """Declare one parameter per ``spec`` entry, defaulting to ``defaults``' field.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+    defaults : dataclass instance
+        Supplies each parameter's default value and type.
+    spec : mapping
+        ``name -> (description, read_only)``.
+    """
+    for name, (description, read_only) in spec.items():
+        value = getattr(defaults, name)
+        if isinstance(value, tuple):
+            descriptor = ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY,
+                                             description=description, read_only=read_only)
+        else:
+            # Numbers and strings are dynamically typed so "kv:=150" (an integer) and a
+            # wrong-kind value reach the validator, which names field and value.
+            descriptor = ParameterDescriptor(type=_TYPES[type(value)], description=description,
+                                             read_only=read_only, dynamic_typing=True)
+        node.declare_parameter(name, _ros_value(value), descriptor)
+
+
+def _coerce(default: Any, value: Any) -> Any:
+    if isinstance(default, tuple):
+        return tuple(value or ())
+    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def read_config_values(node: Node, defaults: Any, names: Iterable[str]) -> dict[str, Any]:
+    """Current values of the named parameters, coerced to the dataclass field types."""
+    return {n: _coerce(getattr(defaults, n), node.get_parameter(n).value) for n in names}
+
+
+def changed_values(params: Iterable[Any], defaults: Any,
+                   names: Iterable[str]) -> dict[str, Any]:
+    """``{name: value}`` of the parameters in ``params`` that belong to ``names``."""
+    known = set(names)
+    return {p.name: _coerce(getattr(defaults, p.name), p.value)
+            for p in params if p.name in known}
+
+
+def config_fields(cls: type) -> tuple[str, ...]:
+    """Field names of a config dataclass."""
+    return tuple(f.name for f in dataclasses.fields(cls))
