@@ -132,7 +132,7 @@ def _check_finite(name: str, arr: np.ndarray) -> None:
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0]
         index = tuple(int(i) for i in bad)
-        message = (f'{name} must contain only finite numbers, got {arr[index]!r} '
+        message = (f'{name} must contain only finite numbers, got {float(arr[index])!r} '
                    f'at index {index}')
         raise ValueError(message)
 
