@@ -174,3 +174,12 @@ def test_radius_that_does_not_fit(scenario):
 def test_bad_options(scenario):
     with pytest.raises(PlanningError, match='grid_step must be > 0 m, got 0.0'):
         plan(scenario, grid_step=0.0)
+
+
+def test_base_yaw_is_continuous_behind_the_base(scenario):
+    # From (-0.3, 0.1) to (-0.3, -0.1): q1 passes +-pi, where atan2 jumps.
+    sc = scenario.replace(waypoints=[[-0.3, 0.1, 0.2], [-0.3, -0.1, 0.2]], radii=[])
+    data = plan(sc)
+    check_limits(sc, data)
+    assert data.positions[0, 0] == pytest.approx(np.arctan2(0.1, -0.3))
+    assert data.positions[-1, 0] == pytest.approx(np.arctan2(-0.1, -0.3) + 2 * np.pi)

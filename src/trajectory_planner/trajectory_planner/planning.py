@@ -450,6 +450,9 @@ def plan(
     s, sdot, t_final = _sample(grid, sd, period)
     cartesian = cart.evaluate(s, 0)
     positions = jpath.evaluate(s)[0]
+    # IK gives q1 in (-pi, pi]; a path passing behind the base crosses that cut.
+    # Samples are dense (|dq1| << pi per period), so unwrapping restores continuity.
+    positions[:, 0] = np.unwrap(positions[:, 0])
     n_samples = positions.shape[0]
     times = np.arange(n_samples) * period
 
