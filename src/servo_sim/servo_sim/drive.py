@@ -73,7 +73,8 @@ class DriveDiscretization:
         y'[n+1] =        a22 * y'[n] + b2 * w[n]
 
     where ``a22 = exp(-Kv T)``, ``a12 = b2 / Kv``, ``b2 = 1 - exp(-Kv T)``,
-    ``b1 = T - (1 - exp(-Kv T)) / Kv`` (computed with ``expm1``).
+    ``b1 = T - (1 - exp(-Kv T)) / Kv`` (computed with ``expm1``, and by its
+    series for Kv T < 0.1 where the difference cancels).
     These are the entries of ``expm([[A, B], [0, 0]] T)`` for
     ``A = [[0, 1], [0, -Kv]]``, ``B = [0, Kv]``.
     """
@@ -114,10 +115,18 @@ def discretize_drive(kv: float, period: float) -> DriveDiscretization:
     period = check_positive('period', period)
     x = kv * period
     one_minus_a = -math.expm1(-x)          # 1 - exp(-Kv T), no cancellation
+    if x < 0.1:
+        # x - (1 - e^-x) = sum_{k>=2} (-x)^k / k!, Horner; truncation < x^15/15! * 2
+        acc = 0.0
+        for k in range(15, 1, -1):
+            acc = 1.0 / math.factorial(k) - x * acc
+        b1 = x * x * acc / kv
+    else:
+        b1 = (x + math.expm1(-x)) / kv     # T - (1 - exp(-Kv T)) / Kv
     return DriveDiscretization(
         a12=one_minus_a / kv,
         a22=math.exp(-x),
-        b1=(x + math.expm1(-x)) / kv,     # T - (1 - exp(-Kv T)) / Kv
+        b1=b1,
         b2=one_minus_a,
     )
 
