@@ -236,3 +236,16 @@ def test_compensate_bad_parameters(args, kwargs, match):
     """Bad input: mu >= 0, gains or period <= 0, unknown discretization."""
     with pytest.raises(ValueError, match=match):
         compensate(np.zeros((3, 1)), *args, **kwargs)
+
+
+def test_blockwise_filters_equal_one_pass():
+    """compensate / simulated_peak filter in row blocks: same as one whole-array pass."""
+    rng = np.random.default_rng(3)
+    r = np.cumsum(rng.normal(0.0, 2e-4, size=(40_000, 2)), axis=0) + 0.5
+    b, a = compensator_tf(-165.0, KV, KP, T)
+    one_pass = r[0] + signal.lfilter(b, a, r - r[0], axis=0)
+    np.testing.assert_allclose(compensate(r, -165.0, KV, KP, T), one_pass, rtol=0, atol=1e-14)
+    from ff_compensator.compensator import exact_check_sos
+    w = signal.sosfilt(exact_check_sos(-165.0, KV, KP, T), r - r[0], axis=0)
+    np.testing.assert_allclose(simulated_peak(r, -165.0, KV, KP, T), np.abs(w).max(axis=0),
+                               rtol=1e-14)
