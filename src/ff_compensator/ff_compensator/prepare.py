@@ -167,7 +167,7 @@ def summary_rows(prep: Prepared) -> list[tuple[str, str]]:
         ('eta', str(prep.eta)),
         ('dr_m [rad]', f'{prep.dr_max:.6e} on {names[prep.dr_joint]} at sample '
                        f'{prep.dr_sample} (t = {taught.t_start + prep.dr_sample * cfg.period:.3f} s)'),
-        ('mu [1/s]', 'none (uncompensated)' if prep.mu is None else f'{prep.mu:.4f}'),
+        ('mu [1/s]', 'none (uncompensated)' if prep.mu is None else repr(prep.mu)),
         ('predicted peak |w| [rad/s]',
          'n/a' if prep.predicted_peak is None else f'{prep.predicted_peak:.4f}'),
         ('w_max [rad/s]', f'{cfg.w_max:g}'),

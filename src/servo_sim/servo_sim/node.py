@@ -101,7 +101,8 @@ class ServoSimNode(Node):
         self.state_pub = self.create_publisher(JointState, 'joint_states', qos)
         self.input_pub = self.create_publisher(JointState, 'control_input', qos)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, 'modified_taught_data', self._on_command, qos)
+        self.command_sub = self.create_subscription(JointState, 'modified_taught_data',
+                                                    self._on_command, qos)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_timer(1.0, self._publish_diagnostics)
         self._drive_clock: DeadlineStreamer | None = None

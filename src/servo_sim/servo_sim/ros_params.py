@@ -42,14 +42,13 @@ def declare_config(node: Node, defaults: Any, spec: Mapping[str, tuple[str, bool
     """
     for name, (description, read_only) in spec.items():
         value = getattr(defaults, name)
-        if isinstance(value, tuple):
-            descriptor = ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY,
-                                             description=description, read_only=read_only)
-        else:
-            # Numbers and strings are dynamically typed so "kv:=150" (an integer) and a
-            # wrong-kind value reach the validator, which names field and value.
-            descriptor = ParameterDescriptor(type=_TYPES[type(value)], description=description,
-                                             read_only=read_only, dynamic_typing=True)
+        # Dynamically typed, so "kv:=150" (an integer), a string list for an empty
+        # default (which rclpy would type as a byte array) and a wrong-kind value all
+        # reach the config's validator, which names field and value.
+        ptype = (ParameterType.PARAMETER_STRING_ARRAY if isinstance(value, tuple)
+                 else _TYPES[type(value)])
+        descriptor = ParameterDescriptor(type=ptype, description=description,
+                                         read_only=read_only, dynamic_typing=True)
         node.declare_parameter(name, _ros_value(value), descriptor)
 
 

@@ -1,0 +1,131 @@
+"""The ff_compensator node in-process: streaming, parameters, bad taught data (issue 4).
+
+DESIGN.md 3: one sensor_msgs/JointState per sample on modified_taught_data,
+header.stamp = the sample's due time (t0 + n T), equal to compensate() on
+the same taught data; taught_data with a defect is rejected with an ERROR
+diagnostic naming it, nothing is streamed, and the node takes the next
+valid trajectory.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from conftest import ramp_trajectory, trajectory_msg, wait_for
+from ff_compensator.compensator import compensate
+from ff_compensator.node import TAUGHT_QOS, CompensatorNode
+from ff_compensator.pole_selection import select_pole_for_trajectory
+
+pytestmark = pytest.mark.ros
+STREAM_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _setup(graph, **params):
+    overrides = [Parameter('start_delay', value=0.05), Parameter('wait_for_subscribers', value=1)]
+    overrides += [Parameter(k, value=v) for k, v in params.items()]
+    comp = graph.add(CompensatorNode(context=graph.context, parameter_overrides=overrides))
+    probe = graph.node('probe')
+    got: list[JointState] = []
+    diags: list[DiagnosticStatus] = []
+    probe.create_subscription(JointState, 'modified_taught_data', got.append, STREAM_QOS)
+    probe.create_subscription(DiagnosticArray, '/diagnostics',
+                              lambda m: diags.extend(m.status), 50)
+    pub = probe.create_publisher(JointTrajectory, 'taught_data', TAUGHT_QOS)
+    wait_for(lambda: pub.get_subscription_count() >= 1, what='taught_data subscription')
+    wait_for(lambda: comp.command_pub.get_subscription_count() >= 1, what='stream subscription')
+    return comp, pub, got, diags
+
+
+def test_streams_every_sample_equal_to_compensate(graph):
+    r = ramp_trajectory(400)
+    comp, pub, got, _ = _setup(graph)
+    pub.publish(trajectory_msg(r))
+    wait_for(lambda: comp.last_stats is not None and len(got) >= r.shape[0], timeout=20,
+             what='the whole stream')
+    graph.executor.spin_once(timeout_sec=0.2)
+    assert len(got) == r.shape[0]
+    assert comp.last_stats.complete and comp.last_stats.published == r.shape[0]
+
+    stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got])
+    np.testing.assert_array_equal(np.diff(stamps), 2_000_000)   # exactly T apart
+    u = np.array([m.position for m in got])
+    expected_mu = select_pole_for_trajectory(r, 0.7, 150.0, 0.002, 1e-4).mu
+    assert comp.prepared.mu == pytest.approx(expected_mu, abs=1e-12)
+    np.testing.assert_allclose(u, compensate(r, expected_mu, 150.0, 37.5, 0.002),
+                               rtol=0, atol=1e-15)
+    assert all(m.name == ['joint1', 'joint2'] for m in got)
+
+
+@pytest.mark.parametrize(('name', 'value', 'reason'), [
+    ('kv', -1.0, 'kv must be'),
+    ('w_max', 0.0, 'w_max must be'),
+    ('kp', 'fast', "kp must be.*'fast'"),
+    ('selection', 'magic', "selection must be one of.*'magic'"),
+    ('discretization', 'euler', "discretization must be one of"),
+    ('pole', 10.0, 'pole must be'),
+    ('p', 1.5, r'p must be in \(0, 1\)'),
+])
+def test_invalid_parameters_rejected_with_reason(graph, name, value, reason):
+    comp = graph.add(CompensatorNode(context=graph.context))
+    before = comp.cfg
+    result = comp.set_parameters([Parameter(name, value=value)])[0]
+    assert not result.successful
+    assert pytest.importorskip('re').search(reason, result.reason), result.reason
+    assert comp.cfg == before
+
+
+def test_valid_parameter_change_applies_to_next_trajectory(graph):
+    comp = graph.add(CompensatorNode(context=graph.context))
+    assert comp.set_parameters([Parameter('w_max', value=0.5)])[0].successful
+    assert comp.set_parameters([Parameter('kv', value=150)])[0].successful   # int accepted
+    assert comp.cfg.w_max == 0.5 and comp.cfg.kv == 150.0
+
+
+def _point(positions, t):
+    msg = JointTrajectoryPoint(positions=positions)
+    msg.time_from_start.sec, msg.time_from_start.nanosec = int(t), round((t % 1) * 1e9)
+    return msg
+
+
+def _defects():
+    good = trajectory_msg(ramp_trajectory(400))
+    nan = trajectory_msg(ramp_trajectory(50))
+    nan.points[7].positions[1] = math.nan
+    ragged = trajectory_msg(ramp_trajectory(50))
+    ragged.points[3].positions = [0.0]
+    backwards = trajectory_msg(ramp_trajectory(50))
+    backwards.points[5].time_from_start = backwards.points[4].time_from_start
+    unknown = trajectory_msg(ramp_trajectory(50), names=('joint1', 'jointX'))
+    single = JointTrajectory(joint_names=['joint1', 'joint2'], points=[good.points[0]])
+    return [(nan, r'points\[7\].positions\[1\].*not finite'),
+            (ragged, r'points\[3\].positions has 1 values'),
+            (backwards, r'points\[5\].time_from_start must increase'),
+            (unknown, r"unknown \['jointX'\]"),
+            (single, 'at least 2 samples, got 1'),
+            # 0.1 rad in 0.1 s: no pole in [-1500, -75] keeps w within 0.7 rad/s.
+            (trajectory_msg(ramp_trajectory(50)), r'infeasible trajectory: dr_m=.*w_max=0.7')], good
+
+
+def test_bad_taught_data_rejected_node_stays_up(graph):
+    import re
+
+    comp, pub, got, diags = _setup(graph, joint_names=['joint1', 'joint2'])
+    defects, good = _defects()
+    for msg, pattern in defects:
+        diags.clear()
+        pub.publish(msg)
+        wait_for(lambda: any(d.level == DiagnosticStatus.ERROR for d in diags),
+                 what=f'ERROR diagnostic for {pattern}')
+        errors = [d.message for d in diags if d.level == DiagnosticStatus.ERROR]
+        assert re.search(pattern, errors[0]), errors[0]
+        assert comp.prepared is None and not got
+    pub.publish(good)
+    wait_for(lambda: len(got) == 400, what='the valid trajectory after the bad ones')

@@ -1,0 +1,80 @@
+"""Installed executables as separate processes, with ``--ros-args`` remapping (issue 4).
+
+The nodes run through their colcon-installed console scripts (what ``ros2 run``
+executes), on the session's private ROS_DOMAIN_ID; the test talks to them
+from an in-process node.
+"""
+
+from __future__ import annotations
+
+import subprocess
+
+import numpy as np
+import pytest
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from conftest import ramp_trajectory, trajectory_msg, wait_for
+from ff_bringup.pipeline import executable, ros_args
+from ff_compensator.compensator import compensate
+from ff_compensator.node import TAUGHT_QOS
+from ff_compensator.pole_selection import select_pole_for_trajectory
+from servo_sim.drive import simulate
+
+pytestmark = pytest.mark.ros
+QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+@pytest.fixture
+def processes():
+    try:
+        executable('ff_compensator', 'node')
+    except Exception as exc:  # noqa: BLE001
+        pytest.skip(f'workspace not built/sourced: {exc}')
+    procs: list[subprocess.Popen] = []
+
+    def start(package, name, params, remaps):
+        proc = subprocess.Popen([executable(package, name), *ros_args(params, remaps)],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        procs.append(proc)
+        return proc
+    yield start
+    for proc in procs:
+        proc.terminate()
+    for proc in procs:
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def test_remapped_compensator_and_servo_processes(graph, processes):
+    r = ramp_trajectory(300)
+    cell = {'modified_taught_data': '/cell/commands'}
+    processes('servo_sim', 'node', {}, {**cell, 'joint_states': '/cell/joint_states'})
+    processes('ff_compensator', 'node', {'wait_for_subscribers': 2, 'start_delay': 0.1},
+              {**cell, 'taught_data': '/cell/taught'})
+    probe = graph.node('probe')
+    commands, states = [], []
+    probe.create_subscription(JointState, '/cell/commands', commands.append, QOS)
+    probe.create_subscription(JointState, '/cell/joint_states', states.append, QOS)
+    pub = probe.create_publisher(JointTrajectory, '/cell/taught', TAUGHT_QOS)
+    wait_for(lambda: pub.get_subscription_count() >= 1, timeout=20, what='the compensator process')
+    wait_for(lambda: probe.count_publishers('/cell/joint_states') >= 1, timeout=20,
+             what='the servo process')
+    pub.publish(trajectory_msg(r))
+    wait_for(lambda: len(commands) == len(r) and len(states) == len(r), timeout=30,
+             what='every sample through both processes')
+    mu = select_pole_for_trajectory(r, 0.7, 150.0, 0.002).mu
+    u = compensate(r, mu, 150.0, 37.5, 0.002)
+    np.testing.assert_allclose([m.position for m in commands], u, rtol=0, atol=1e-15)
+    y, _, _ = simulate(u, 37.5, 150.0, 0.002, 0.7)
+    np.testing.assert_allclose([m.position for m in states], y, rtol=0, atol=1e-15)
+
+
+def test_invalid_start_parameter_exits_with_reason(processes):
+    proc = processes('ff_compensator', 'node', {'w_max': -0.7}, {})
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 2
+    assert b'w_max must be a finite number > 0, got -0.7' in out

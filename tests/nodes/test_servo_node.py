@@ -1,0 +1,64 @@
+"""The servo_sim node in lockstep mode reproduces simulate() exactly (DESIGN.md 2, 3)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from conftest import ramp_trajectory, wait_for, wait_matched
+from ff_compensator.compensator import compensate
+from servo_sim.drive import simulate
+from servo_sim.node import ServoSimNode
+
+pytestmark = pytest.mark.ros
+QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def test_lockstep_outputs_equal_simulate_with_saturation(graph):
+    # mu = -1500 with ZOH saturates w hard (DESIGN.md 2): the clip path is exercised.
+    u = compensate(ramp_trajectory(300), -1500.0, 150.0, 37.5, 0.002)
+    servo = graph.add(ServoSimNode(context=graph.context,
+                                   parameter_overrides=[Parameter('w_max', value=0.7)]))
+    probe = graph.node('probe')
+    states, inputs = [], []
+    s_sub = probe.create_subscription(JointState, 'joint_states', states.append, QOS)
+    i_sub = probe.create_subscription(JointState, 'control_input', inputs.append, QOS)
+    pub = probe.create_publisher(JointState, 'modified_taught_data', QOS)
+    wait_matched((pub, servo.command_sub), (servo.state_pub, s_sub), (servo.input_pub, i_sub))
+    for n, row in enumerate(u):
+        msg = JointState(name=['joint1', 'joint2'], position=row.tolist())
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 100, n * 2_000_000
+        pub.publish(msg)
+    wait_for(lambda: len(states) == len(u) and len(inputs) == len(u), what='all answers')
+
+    y, y_dot, w = simulate(u, 37.5, 150.0, 0.002, 0.7)
+    np.testing.assert_allclose([m.position for m in states], y, rtol=0, atol=1e-15)
+    np.testing.assert_allclose([m.velocity for m in states], y_dot, rtol=0, atol=1e-15)
+    np.testing.assert_allclose([m.velocity for m in inputs], w, rtol=0, atol=1e-15)
+    assert [m.header.stamp.nanosec for m in states] == [n * 2_000_000 for n in range(len(u))]
+    assert np.max(np.abs(w)) == pytest.approx(0.7) and servo.drive.saturated_counts.sum() > 0
+
+
+def test_invalid_command_is_held_not_applied(graph):
+    servo = graph.add(ServoSimNode(context=graph.context))
+    probe = graph.node('probe')
+    states = []
+    s_sub = probe.create_subscription(JointState, 'joint_states', states.append, QOS)
+    pub = probe.create_publisher(JointState, 'modified_taught_data', QOS)
+    wait_matched((pub, servo.command_sub), (servo.state_pub, s_sub))
+    pub.publish(JointState(name=['a'], position=[0.1]))
+    pub.publish(JointState(name=['a'], position=[float('nan')]))
+    pub.publish(JointState(name=['a', 'b'], position=[0.0, 0.0]))
+    wait_for(lambda: len(states) == 3, what='three answers')
+    assert servo.rejected == 2
+    assert all(np.isfinite(m.position).all() for m in states)
+
+
+@pytest.mark.parametrize(('name', 'value'), [('w_max', -0.7), ('kp', 0.0), ('period', 'x')])
+def test_invalid_parameters_rejected(graph, name, value):
+    servo = graph.add(ServoSimNode(context=graph.context))
+    result = servo.set_parameters([Parameter(name, value=value)])[0]
+    assert not result.successful and name in result.reason and repr(value)[:3] in result.reason

@@ -1,0 +1,78 @@
+"""The whole pipeline as separate processes, then the bag (issue 4).
+
+Runs the demo (planner, compensator, servo simulator and recorder as
+processes, the paper's reference scenario), then opens its bag with rosbags
+and checks message counts, stamps, and that the recorded joint states
+reproduce the offline simulation of the recorded commands.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+from rosbags.rosbag2 import Reader
+
+from ff_bringup.bag import TYPESTORE
+from ff_bringup.demo import main as demo_main
+from ff_bringup.run_data import load_run
+from ff_compensator.compensator import compensate
+from servo_sim.drive import simulate
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+@pytest.fixture(scope='module')
+def demo_bag(tmp_path_factory):
+    bag = tmp_path_factory.mktemp('demo') / 'demo_bag'
+    code = demo_main(['--output', str(bag)])
+    assert code == 0, 'the demo did not deliver every sample'
+    return bag
+
+
+def test_bag_is_rosbag2_mcap_v9_zstd(demo_bag):
+    meta = yaml.safe_load((demo_bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['version'] == 9 and meta['storage_identifier'] == 'mcap'
+    assert (demo_bag / f'{demo_bag.name}.mcap').read_bytes()[:8] == b'\x89MCAP0\r\n'
+    params = json.loads(meta['custom_data']['ff_pipeline.parameters'])
+    assert params['ff_compensator']['selection'] == 'paper'
+    assert params['servo_sim']['mode'] == 'lockstep'
+    selection = json.loads(meta['custom_data']['ff_pipeline.selection'])
+    assert float(selection['mu [1/s]']) == pytest.approx(-165, abs=1.0)
+    with Reader(demo_bag) as reader:
+        qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
+    assert qos['/taught_data'][0].durability.name == 'TRANSIENT_LOCAL'
+
+
+def test_counts_stamps_and_offline_reproduction(demo_bag):
+    run = load_run(demo_bag)
+    n = run.taught.shape[0]
+    assert run.counts['/taught_data'] == 1
+    assert run.commands.count == run.states.count == run.inputs.count == n
+    np.testing.assert_array_equal(np.diff(run.commands.stamps), 2_000_000)
+    np.testing.assert_array_equal(run.states.stamps, run.commands.stamps)
+    mu = float(run.selection['mu [1/s]'])
+    np.testing.assert_allclose(run.commands.position,
+                               compensate(run.taught, mu, 150.0, 37.5, 0.002), rtol=0, atol=1e-15)
+    y, y_dot, w = simulate(run.commands.position, 37.5, 150.0, 0.002, 0.7)
+    np.testing.assert_allclose(run.states.position, y, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(run.states.velocity, y_dot, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(run.inputs.velocity, w, rtol=0, atol=1e-15)
+
+
+def test_raw_cdr_decodes_identically_with_rosbags_and_rclpy(demo_bag):
+    # The recorder stores rclpy's CDR bytes as received (not re-serialized): both
+    # deserializers read every stored message to the same values.
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    with Reader(demo_bag) as reader:
+        for conn, _, raw in reader.messages():
+            msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
+            if conn.msgtype == 'sensor_msgs/msg/JointState':
+                ref = deserialize_message(bytes(raw), JointState)
+                assert list(msg.name) == list(ref.name)
+                assert np.array_equal(msg.position, ref.position)
+                assert np.array_equal(msg.velocity, ref.velocity)
