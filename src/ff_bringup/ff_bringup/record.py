@@ -26,16 +26,16 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterEvent, ParameterType
 from rcl_interfaces.srv import GetParameters, ListParameters
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.rosbag2.writer import WriterError
+
+from servo_sim.ros_params import spin_node
 
 from .bag import CUSTOM_KEYS, DEFAULT_TOPICS, TYPESTORE, qos_from_rclpy
 
@@ -244,17 +244,7 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run ff_bringup record``."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = RecorderNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(RecorderNode, args=args, config_errors=(ValueError,))
 
 
 if __name__ == '__main__':

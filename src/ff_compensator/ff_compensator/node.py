@@ -19,19 +19,18 @@ import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from servo_sim.deadline import DeadlineStreamer, StreamStats
-from servo_sim.ros_params import changed_values, declare_config, read_config_values
+from servo_sim.ros_params import changed_values, declare_config, read_config_values, spin_node
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from .config import CompensatorConfig, ConfigError, validate
 from .prepare import Prepared, format_summary, prepare, summary_rows
-from .taught import TrajectoryError, from_joint_trajectory
+from .taught import from_joint_trajectory
 
 __all__ = ['CompensatorNode', 'main', 'TAUGHT_QOS']
 
@@ -287,20 +286,7 @@ class CompensatorNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run ff_compensator node``."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = CompensatorNode()
-        rclpy.spin(node)
-    except (ConfigError, rclpy.exceptions.InvalidParameterTypeException) as exc:
-        rclpy.logging.get_logger('ff_compensator').fatal(f'invalid parameters: {exc}')
-        raise SystemExit(2) from None
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(CompensatorNode, args=args, config_errors=(ConfigError,))
 
 
 if __name__ == '__main__':

@@ -29,7 +29,6 @@ import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -38,7 +37,7 @@ from std_srvs.srv import Trigger
 from .config import ServoConfig, ServoConfigError, validate
 from .deadline import DeadlineStreamer
 from .drive import Drive
-from .ros_params import changed_values, declare_config, read_config_values
+from .ros_params import changed_values, declare_config, read_config_values, spin_node
 
 __all__ = ['ServoSimNode', 'main']
 
@@ -244,20 +243,7 @@ class ServoSimNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run servo_sim node``."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ServoSimNode()
-        rclpy.spin(node)
-    except (ServoConfigError, rclpy.exceptions.InvalidParameterTypeException) as exc:
-        rclpy.logging.get_logger('servo_sim').fatal(f'invalid parameters: {exc}')
-        raise SystemExit(2) from None
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(ServoSimNode, args=args, config_errors=(ServoConfigError,))
 
 
 if __name__ == '__main__':

@@ -1,4 +1,4 @@
-"""Declare a node's ROS parameters from a frozen config dataclass, and read them back.
+"""ROS wiring shared by the pipeline's nodes: parameters from a config dataclass, and main().
 
 One helper for every node of the pipeline (servo_sim is the package the others
 build on): each parameter's default and type come from the dataclass field,
@@ -14,12 +14,15 @@ names the field and the value.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Iterable, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
+import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.exceptions import InvalidParameterTypeException
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-__all__ = ['declare_config', 'read_config_values', 'changed_values']
+__all__ = ['declare_config', 'read_config_values', 'changed_values', 'spin_node']
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
@@ -76,3 +79,29 @@ def changed_values(params: Iterable[Any], defaults: Any,
 def config_fields(cls: type) -> tuple[str, ...]:
     """Field names of a config dataclass."""
     return tuple(f.name for f in dataclasses.fields(cls))
+
+
+def spin_node(factory: Callable[[], Node], *, args: list[str] | None = None,
+              config_errors: tuple[type[BaseException], ...] = (ValueError,)) -> None:
+    """The body of every node's ``main(args=None)`` (Jazzy shutdown conventions).
+
+    Creates the node, spins it until Ctrl-C or an external shutdown, then
+    destroys it and calls ``rclpy.try_shutdown()``. Invalid start-up
+    parameters (``config_errors``, or a wrong parameter type) are logged as
+    one FATAL line naming the parameter and the value, and exit with code 2
+    instead of a traceback.
+    """
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (*config_errors, InvalidParameterTypeException) as exc:
+        rclpy.logging.get_logger('main').fatal(f'invalid parameters: {exc}')
+        raise SystemExit(2) from None
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
