@@ -62,3 +62,34 @@ def test_invalid_parameters_rejected(graph, name, value):
     servo = graph.add(ServoSimNode(context=graph.context))
     result = servo.set_parameters([Parameter(name, value=value)])[0]
     assert not result.successful and name in result.reason and repr(value)[:3] in result.reason
+
+
+def test_wall_clock_mode_runs_its_own_clock_and_holds(graph):
+    """wall_clock: the drive steps on its own T clock; a gap in the commands is held
+    and counted (DESIGN.md 3), and after the stream it goes idle."""
+    from servo_sim.deadline import DeadlineStreamer
+
+    servo = graph.add(ServoSimNode(context=graph.context, parameter_overrides=[
+        Parameter('mode', value='wall_clock'), Parameter('idle_timeout', value=0.2)]))
+    probe = graph.node('probe')
+    states = []
+    s_sub = probe.create_subscription(JointState, 'joint_states', states.append, QOS)
+    pub = probe.create_publisher(JointState, 'modified_taught_data', QOS)
+    wait_matched((pub, servo.command_sub), (servo.state_pub, s_sub))
+    target = np.linspace(0.0, 0.01, 200)
+
+    def send(n, due_ns):
+        if 80 <= n < 100:          # a 40 ms gap in the command stream
+            return
+        pub.publish(JointState(name=['a'], position=[float(target[n])]))
+    stream = DeadlineStreamer(0.002, len(target), send)
+    stream.start()
+    assert stream.join(10.0)
+    wait_for(lambda: servo.drive is not None and servo.holds >= 10, what='holds counted')
+    import time
+    time.sleep(0.4)                # > idle_timeout after the last command
+    steps = servo.drive.steps
+    time.sleep(0.3)
+    assert servo.drive.steps == steps, 'the drive should idle after idle_timeout'
+    assert steps >= 200 and len(states) == steps
+    assert states[-1].position[0] == pytest.approx(0.01, abs=2e-3)
