@@ -42,7 +42,9 @@ test: build
 	$(RUN) python -m pytest $(PYTEST_ARGS)
 
 bench: build
-	$(RUN) python bench/run_all.py
+	$(RUN) python bench/bench_core.py
+	$(RUN) python bench/bench_planner.py
+	$(RUN) python bench/bench_stream.py
 
 clean:
 	rm -rf $(WS)/build $(WS)/install $(WS)/log

@@ -36,7 +36,7 @@ for pkg in ('servo_sim', 'ff_compensator'):
 
 from ff_compensator.compensator import compensate, compensator_tf, simulated_peak  # noqa: E402
 from ff_compensator.pole_selection import select_pole  # noqa: E402
-from servo_sim.drive import _step_kernel, closed_loop_tf, discretize_drive, simulate  # noqa: E402
+from servo_sim.drive import _step_kernel, discretize_drive, simulate  # noqa: E402
 
 KV, KP, T, W_M, MU, MU_FAST = 150.0, 37.5, 0.002, 0.7, -165.0, -1500.0
 
