@@ -23,8 +23,6 @@ setup(
         'console_scripts': [
             'record = ff_bringup.record:main',
             'demo = ff_bringup.demo:main',
-            'replay = ff_bringup.replay:main',
-            'report = ff_bringup.report:main',
         ],
     },
 )
