@@ -94,15 +94,19 @@ class PipelineResult:
 
 
 class _Monitor:
-    """A small in-process node that follows the run (diagnostics, answered samples)."""
+    """A small in-process node that follows the run on /diagnostics.
+
+    Progress and completion come from the nodes' own counts (the compensator's
+    stream status, the servo's step count), not from counting samples here: a
+    monitor that discovers the servo late would miss samples and never see the
+    run end.
+    """
 
     def __init__(self, env: Mapping[str, str]) -> None:
         os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
         import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from sensor_msgs.msg import JointState
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
         self.rclpy = rclpy
         self.context = rclpy.Context()
@@ -111,22 +115,20 @@ class _Monitor:
         self.stream: dict[str, str] = {}
         self.errors: list[str] = []
         self.answered = 0
+        self._error_level = DiagnosticStatus.ERROR
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
-        self.node.create_subscription(
-            JointState, 'control_input', self._on_input,
-            QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
     def _on_diag(self, msg: Any) -> None:
         for status in msg.status:
-            if status.name.endswith(': stream') and status.hardware_id == 'ff_compensator':
-                self.stream = {kv.key: kv.value for kv in status.values}
-            if status.level == b'\x02' and 'rejected' in status.message:
+            values = {kv.key: kv.value for kv in status.values}
+            if status.name == 'ff_compensator: stream':
+                self.stream = values
+            elif status.name == 'servo_sim: drive':
+                self.answered = int(values.get('steps', 0))
+            if status.level == self._error_level and 'rejected' in status.message:
                 self.errors.append(status.message)
-
-    def _on_input(self, msg: Any) -> None:
-        self.answered += 1
 
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds

@@ -9,7 +9,7 @@ it comes from.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from typing import Any, Literal, get_args
 
 from servo_sim.validation import check_positive
@@ -160,5 +160,3 @@ def validate(cfg: CompensatorConfig) -> CompensatorConfig:
         raise ConfigError('; '.join(found))
     return cfg
 
-
-FIELD_NAMES = tuple(f.name for f in fields(CompensatorConfig))

@@ -16,15 +16,15 @@ from dataclasses import replace
 from typing import Any
 
 import rclpy
-from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from servo_sim.deadline import DeadlineStreamer, StreamStats
-from servo_sim.ros_params import changed_values, declare_config, read_config_values, spin_node
+from servo_sim.ros_params import (changed_values, declare_config, diagnostic_array,
+                                  read_config_values, spin_node, stamp_from_ns)
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
@@ -60,10 +60,6 @@ _PARAMS: dict[str, tuple[str, bool]] = {
     'wait_for_subscribers': ('stream only once this many subscribers matched', False),
 }
 _DEFAULTS = CompensatorConfig()
-
-
-def _stamp(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 class CompensatorNode(Node):
@@ -146,15 +142,11 @@ class CompensatorNode(Node):
         with self._lock:
             self.prepared = prep
             self._last_error = ''
-        rows = summary_rows(prep)
-        self.get_logger().info(format_summary(rows))
-        level = DiagnosticStatus.OK if prep.within_limit else DiagnosticStatus.WARN
-        text = (f'mu = {prep.mu:.3f} 1/s' if prep.mu is not None else 'uncompensated')
+        self.get_logger().info(format_summary(summary_rows(prep)))
         if not prep.within_limit:
             self.get_logger().warn('the exact check predicts saturation: simulated peak |w| '
                                    f'exceeds w_max = {cfg.w_max} rad/s on some joint')
-            text += ' (exact check: saturation expected)'
-        self._publish_status(level, text, rows)
+        self._publish_status(*self._selection_status(prep))
         if taught.resampled:
             self.get_logger().warn(f'taught_data was not on the {cfg.period} s grid: '
                                    'linearly resampled')
@@ -194,7 +186,7 @@ class CompensatorNode(Node):
 
         def publish(n: int, due_ns: int) -> None:
             msg = JointState()
-            msg.header.stamp = _stamp(due_ns)
+            msg.header.stamp = stamp_from_ns(due_ns)
             msg.name = names
             msg.position = rows[n]
             pub.publish(msg)
@@ -252,29 +244,32 @@ class CompensatorNode(Node):
                 ('p99 lateness [ms]', f'{s.percentile(99) * 1e3:.3f}'),
                 ('streams completed', str(self.streams_completed))]
 
+    @staticmethod
+    def _selection_status(prep: Prepared) -> tuple[bytes, str, list[tuple[str, str]]]:
+        """(level, message, rows) of the selection: WARN when the exact check predicts saturation."""
+        text = f'mu = {prep.mu:.3f} 1/s' if prep.mu is not None else 'uncompensated'
+        if prep.within_limit:
+            return DiagnosticStatus.OK, text, summary_rows(prep)
+        return (DiagnosticStatus.WARN, text + ' (exact check: saturation expected)',
+                summary_rows(prep))
+
     def _publish_status(self, level: bytes, message: str, rows: list[tuple[str, str]],
-                        suffix: str = 'selection') -> None:
-        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: {suffix}',
-                                  message=message, hardware_id=self.get_name(),
-                                  values=[KeyValue(key=k, value=v) for k, v in rows])
-        arr = DiagnosticArray(status=[status])
-        arr.header.stamp = self.get_clock().now().to_msg()
-        self.diag_pub.publish(arr)
+                        topic: str = 'selection') -> None:
+        self.diag_pub.publish(diagnostic_array(self, level, topic, message, rows))
 
     def _publish_diagnostics(self) -> None:
         prep = self.prepared
         if self._last_error:
             self._publish_status(DiagnosticStatus.ERROR, f'taught_data rejected: {self._last_error}', [])
         elif prep is not None:
-            level = DiagnosticStatus.OK if prep.within_limit else DiagnosticStatus.WARN
-            text = f'mu = {prep.mu:.3f} 1/s' if prep.mu is not None else 'uncompensated'
-            self._publish_status(level, text, summary_rows(prep))
+            self._publish_status(*self._selection_status(prep))
         else:
             self._publish_status(DiagnosticStatus.OK, 'waiting for taught_data', [])
         streamer = self.streamer
         late = streamer is not None and streamer.stats.late > 0
+        rows = self.stream_rows()
         self._publish_status(DiagnosticStatus.WARN if late else DiagnosticStatus.OK,
-                             self.stream_rows()[0][1], self.stream_rows(), suffix='stream')
+                             rows[0][1], rows, topic='stream')
 
     def destroy_node(self) -> None:
         """Stop the stream thread before the node goes away."""

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+from servo_sim.drive import simulate
 
 from .compensator import compensate
 from .config import CompensatorConfig
@@ -89,9 +90,6 @@ class Prepared:
 
 
 def _uncompensated_peak(taught: TaughtData, cfg: CompensatorConfig) -> NDArray[np.float64]:
-    # Local import: servo_sim is the drive model, shared with the simulator node.
-    from servo_sim.drive import simulate
-
     _, _, w = simulate(taught.positions, cfg.kp, cfg.kv, cfg.period)
     return np.max(np.abs(w), axis=0)
 

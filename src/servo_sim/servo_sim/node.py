@@ -26,8 +26,7 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -37,7 +36,8 @@ from std_srvs.srv import Trigger
 from .config import ServoConfig, ServoConfigError, validate
 from .deadline import DeadlineStreamer
 from .drive import Drive
-from .ros_params import changed_values, declare_config, read_config_values, spin_node
+from .ros_params import (changed_values, declare_config, diagnostic_array, ns_from_stamp,
+                         read_config_values, spin_node, stamp_from_ns)
 
 __all__ = ['ServoSimNode', 'main']
 
@@ -54,14 +54,6 @@ _PARAMS: dict[str, tuple[str, bool]] = {
 
 
 _DEFAULTS = ServoConfig()
-
-
-def _time_ns(stamp: Time) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
-
-def _stamp(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 class ServoSimNode(Node):
@@ -154,7 +146,7 @@ class ServoSimNode(Node):
     def _on_command(self, msg: JointState) -> None:
         with self._lock:
             position = self._validate(msg)
-            stamp_ns = _time_ns(msg.header.stamp)
+            stamp_ns = ns_from_stamp(msg.header.stamp)
             if position is None:
                 if self._last_command is None:
                     return
@@ -173,7 +165,7 @@ class ServoSimNode(Node):
     def _step(self, command: np.ndarray, stamp_ns: int) -> None:
         assert self.drive is not None
         out = self.drive.step(command)
-        stamp = _stamp(stamp_ns)
+        stamp = stamp_from_ns(stamp_ns)
         state = JointState(name=self.joint_names, position=out.position.tolist(),
                            velocity=out.velocity.tolist())
         state.header.stamp = stamp
@@ -224,12 +216,7 @@ class ServoSimNode(Node):
         level = DiagnosticStatus.WARN if saturated or self.rejected else DiagnosticStatus.OK
         message = (f'{saturated} saturated joint-samples in {steps} steps' if drive is not None
                    else 'waiting for commands')
-        status = DiagnosticStatus(level=level, name=f'{self.get_name()}: drive', message=message,
-                                  hardware_id=self.get_name(),
-                                  values=[KeyValue(key=k, value=v) for k, v in values])
-        arr = DiagnosticArray(status=[status])
-        arr.header.stamp = self.get_clock().now().to_msg()
-        self.diag_pub.publish(arr)
+        self.diag_pub.publish(diagnostic_array(self, level, 'drive', message, values))
 
     def destroy_node(self) -> None:
         """Stop the wall-clock thread, publish the final counts, then destroy."""

@@ -1,4 +1,5 @@
-"""ROS wiring shared by the pipeline's nodes: parameters from a config dataclass, and main().
+"""ROS wiring shared by the pipeline's nodes: parameters from a config dataclass,
+stamps, diagnostics, and main().
 
 One helper for every node of the pipeline (servo_sim is the package the others
 build on): each parameter's default and type come from the dataclass field,
@@ -17,12 +18,15 @@ import dataclasses
 from typing import Any, Callable, Iterable, Mapping
 
 import rclpy
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-__all__ = ['declare_config', 'read_config_values', 'changed_values', 'spin_node']
+__all__ = ['declare_config', 'read_config_values', 'changed_values', 'spin_node',
+           'stamp_from_ns', 'ns_from_stamp', 'diagnostic_array']
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
@@ -79,6 +83,28 @@ def changed_values(params: Iterable[Any], defaults: Any,
 def config_fields(cls: type) -> tuple[str, ...]:
     """Field names of a config dataclass."""
     return tuple(f.name for f in dataclasses.fields(cls))
+
+
+def stamp_from_ns(ns: int) -> Time:
+    """builtin_interfaces/Time from integer nanoseconds (exact, no float rounding)."""
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def ns_from_stamp(stamp: Any) -> int:
+    """Integer nanoseconds of a builtin_interfaces/Time."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def diagnostic_array(node: Node, level: bytes, topic: str, message: str,
+                     rows: Iterable[tuple[str, str]]) -> DiagnosticArray:
+    """One DiagnosticStatus named ``'<node>: <topic>'`` with ``rows`` as key/value pairs,
+    stamped now, ready for /diagnostics."""
+    status = DiagnosticStatus(level=level, name=f'{node.get_name()}: {topic}', message=message,
+                              hardware_id=node.get_name(),
+                              values=[KeyValue(key=k, value=v) for k, v in rows])
+    arr = DiagnosticArray(status=[status])
+    arr.header.stamp = node.get_clock().now().to_msg()
+    return arr
 
 
 def spin_node(factory: Callable[[], Node], *, args: list[str] | None = None,
