@@ -16,20 +16,11 @@ import yaml
 from rosbags.rosbag2 import Reader
 
 from ff_bringup.bag import TYPESTORE
-from ff_bringup.demo import main as demo_main
 from ff_bringup.run_data import load_run
 from ff_compensator.compensator import compensate
 from servo_sim.drive import simulate
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
-
-
-@pytest.fixture(scope='module')
-def demo_bag(tmp_path_factory):
-    bag = tmp_path_factory.mktemp('demo') / 'demo_bag'
-    code = demo_main(['--output', str(bag)])
-    assert code == 0, 'the demo did not deliver every sample'
-    return bag
 
 
 def test_bag_is_rosbag2_mcap_v9_zstd(demo_bag):

@@ -23,7 +23,8 @@ from ff_compensator.taught import TrajectoryError, from_joint_trajectory
 
 from .bag import CUSTOM_KEYS, TYPESTORE, BagError
 
-__all__ = ['RunData', 'RunMetrics', 'load_run', 'evaluate', 'forward_kinematics']
+__all__ = ['RunData', 'RunMetrics', 'load_run', 'evaluate', 'forward_kinematics',
+           'deceleration_window']
 
 _JOINT_STATE = 'sensor_msgs/msg/JointState'
 
@@ -166,6 +167,48 @@ def forward_kinematics(run: RunData) -> Callable[[np.ndarray], np.ndarray] | Non
 
     scenario = scenario_from_dict(yaml.safe_load(run.scenario_text))
     return lambda q: forward(q, scenario.geometry)
+
+
+def deceleration_window(taught: NDArray[np.float64], period: float, *,
+                        fraction: float = 0.9) -> tuple[float, float]:
+    """Our counterpart of the paper's "interval of maximum deceleration" (Table I).
+
+    The paper evaluates the RMS contouring error over [1.576 s, 1.976 s]: the
+    interval in which the joint with the largest differential input runs at
+    its acceleration limit until dr_m is reached (section IV-A, Fig. 7). Our
+    trajectory differs, so the interval is found the same way on ours: the
+    contiguous run of samples ending at the dr_m sample in which that joint's
+    |acceleration| (second difference / T^2) is at least ``fraction`` of its
+    largest value over the run.
+
+    Parameters
+    ----------
+    taught : ndarray, shape (N, J)
+        r[n] in rad.
+    period : float
+        T in s.
+    fraction : float
+        Share of the peak acceleration that counts as "at the limit".
+
+    Returns
+    -------
+    (start, stop) : tuple of float
+        Times in s from the first sample, stop = the dr_m sample's time.
+    """
+    from ff_compensator.pole_selection import max_differential_input
+
+    dr = max_differential_input(taught)
+    acc = np.abs(np.diff(taught[:, dr.joint], 2)) / period**2   # acc[k] at sample k + 1
+    threshold = fraction * float(np.max(acc))
+    stop = dr.sample
+    k = min(stop - 1, acc.size - 1)
+    # Walk back over samples whose acceleration is below the threshold (dr_m is
+    # reached as the joint stops accelerating), then over the run at the limit.
+    while k > 0 and acc[k] < threshold:
+        k -= 1
+    while k > 0 and acc[k - 1] >= threshold:
+        k -= 1
+    return (k + 1) * period, stop * period
 
 
 @dataclass(frozen=True)
