@@ -19,6 +19,9 @@ if 'FF_TEST_DOMAIN_ID' not in os.environ:
 os.environ['ROS_DOMAIN_ID'] = os.environ['FF_TEST_DOMAIN_ID']
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
+# tests/ros_helpers.py is shared by the node and pipeline tests.
+sys.path.insert(0, str(ROOT / 'tests'))
+
 for pkg in ('ff_compensator', 'servo_sim', 'trajectory_planner', 'ff_bringup'):
     path = str(ROOT / 'src' / pkg)
     if path not in sys.path:

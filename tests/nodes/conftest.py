@@ -1,62 +1,12 @@
-"""Fixtures for tests that run real nodes in this process over loopback DDS.
-
-Each test gets its own rclpy context (on the session's private ROS_DOMAIN_ID,
-see tests/conftest.py) and a single-threaded executor spinning in a
-background thread; everything is destroyed and shut down afterwards.
-"""
+"""Fixtures for tests that run real nodes in this process (helpers in tests/ros_helpers.py)."""
 
 from __future__ import annotations
 
-import threading
-import time
-from typing import Any, Callable, Iterator
+from typing import Iterator
 
-import numpy as np
 import pytest
 
-rclpy = pytest.importorskip('rclpy')
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint  # noqa: E402
-from builtin_interfaces.msg import Duration  # noqa: E402
-
-
-class Graph:
-    """An rclpy context with an executor thread; nodes added are spun and destroyed."""
-
-    def __init__(self) -> None:
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        # Single-threaded on purpose: with rclpy 7.1 (Jazzy) a MultiThreadedExecutor
-        # spun with spin_once() sometimes stops servicing a subscription under a burst
-        # of messages (seen here: 31 of 300 delivered); the nodes' own main() uses
-        # rclpy.spin(), i.e. a SingleThreadedExecutor, too.
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.nodes: list[Any] = []
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        try:
-            while self.context.ok():
-                self.executor.spin_once(timeout_sec=0.05)
-        except Exception:  # context shut down underneath
-            pass
-
-    def add(self, node: Any) -> Any:
-        self.nodes.append(node)
-        self.executor.add_node(node)
-        return node
-
-    def node(self, name: str) -> Any:
-        return self.add(rclpy.create_node(name, context=self.context))
-
-    def close(self) -> None:
-        for node in reversed(self.nodes):
-            self.executor.remove_node(node)
-            node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self._thread.join(2.0)
-        self.executor.shutdown()
+from ros_helpers import Graph
 
 
 @pytest.fixture
@@ -66,43 +16,3 @@ def graph() -> Iterator[Graph]:
         yield g
     finally:
         g.close()
-
-
-def wait_for(predicate: Callable[[], bool], timeout: float = 10.0, what: str = 'condition') -> None:
-    """Poll ``predicate`` until true, or fail the test after ``timeout`` seconds."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return
-        time.sleep(0.01)
-    pytest.fail(f'timed out after {timeout} s waiting for {what}')
-
-
-def wait_matched(*pairs: tuple[Any, Any], settle: float = 0.3) -> None:
-    """Wait until each (publisher, subscription) pair sees the other, then let the
-    reliable handshake settle: samples sent to a half-matched reader can be lost."""
-    for pub, sub in pairs:
-        wait_for(lambda: pub.get_subscription_count() >= 1 and sub.get_publisher_count() >= 1,
-                 what=f'{pub.topic_name} matched')
-    time.sleep(settle)
-
-
-def ramp_trajectory(n: int = 400, period: float = 0.002,
-                    names: tuple[str, ...] = ('joint1', 'joint2')) -> np.ndarray:
-    """A smooth rest-to-rest move, (n, J) rad: small enough to stay unsaturated at mu=-165."""
-    s = np.linspace(0.0, 1.0, n)
-    blend = 10 * s**3 - 15 * s**4 + 6 * s**5
-    return np.column_stack([(0.1 + 0.05 * j) * blend + 0.2 * j for j in range(len(names))])
-
-
-def trajectory_msg(positions: np.ndarray, period: float = 0.002,
-                   names: tuple[str, ...] = ('joint1', 'joint2')) -> JointTrajectory:
-    """A JointTrajectory with one point per sample at n * period."""
-    msg = JointTrajectory(joint_names=list(names))
-    step = round(period * 1e9)
-    for n, row in enumerate(positions):
-        ns = n * step
-        msg.points.append(JointTrajectoryPoint(
-            positions=[float(v) for v in row],
-            time_from_start=Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)))
-    return msg

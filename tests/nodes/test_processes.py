@@ -15,7 +15,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from conftest import ramp_trajectory, trajectory_msg, wait_for
+from ros_helpers import ramp_trajectory, trajectory_msg, wait_for
 from ff_bringup.pipeline import executable, ros_args
 from ff_compensator.compensator import compensate
 from ff_compensator.node import TAUGHT_QOS

@@ -8,7 +8,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from conftest import ramp_trajectory, wait_for, wait_matched
+from ros_helpers import ramp_trajectory, wait_for, wait_matched
 from ff_compensator.compensator import compensate
 from servo_sim.drive import simulate
 from servo_sim.node import ServoSimNode
