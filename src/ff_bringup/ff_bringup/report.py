@@ -1,0 +1,609 @@
+"""Report on one pipeline bag: the selection, the errors, and the paper's Figs. 8 and 9.
+
+``ros2 run ff_bringup report BAG`` reads any bag of the pipeline (our demo, a
+replay, or a run recorded with Jazzy's own rosbag2 in a real cell), prints
+the demo's one-screen summary (:func:`ff_bringup.demo.format_report`) plus
+the contouring RMS over the deceleration window (our counterpart of the
+paper's interval of maximum deceleration, Table I), and writes next to the
+bag:
+
+* ``fig8_peak_vs_mu.png``: predicted peak control input, eq. (19), against
+  mu over [-3Kv/2, -Kv/2] with w_m and mu_m (eq. 22) marked, and beside it
+  the exact simulated peak (max over joints) on the same grid (paper Fig. 8);
+* ``fig9_run.png``: w(t) with +-w_m, r(t) and y(t) of the joint that carries
+  dr_m, and the Cartesian error over time with the window shaded (Fig. 9);
+* ``report.txt`` (the printed text) and ``report.json``
+  (:func:`report_numbers`).
+
+rosbag2 ignores extra files in a bag directory, so the bag stays playable.
+
+The module imports no rclpy and needs no ROS graph. (The text summary is
+:func:`ff_bringup.demo.format_report`; it is imported when the text is
+formatted, and ``demo`` itself imports the recorder, which imports rclpy.)
+
+Units: SI and radians (rad, rad/s, s, m); the figures show Cartesian errors
+in mm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import fields
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ff_compensator.compensator import compensate, simulated_peak
+from ff_compensator.config import CompensatorConfig
+from ff_compensator.evaluation import cartesian_error
+from ff_compensator.pole_selection import (InfeasibleTrajectoryError, decay_horizon,
+                                           max_differential_input, peak_control_input,
+                                           select_pole_exact, select_pole_for_trajectory)
+from servo_sim.drive import simulate
+
+from .bag import BagError
+from .run_data import RunData, RunMetrics, deceleration_window, evaluate, forward_kinematics, load_run
+
+__all__ = ['FIG8_NAME', 'FIG9_NAME', 'TEXT_NAME', 'JSON_NAME', 'recorded_config', 'run_pole',
+           'report_numbers', 'format_text', 'fig8_curves', 'plot_fig8', 'plot_fig9',
+           'write_report', 'main']
+
+FIG8_NAME = 'fig8_peak_vs_mu.png'
+FIG9_NAME = 'fig9_run.png'
+TEXT_NAME = 'report.txt'
+JSON_NAME = 'report.json'
+
+#: Poles on the Fig. 8 grid (the vectorized eq. (19) and the whole-array exact
+#: check take about 1 ms per pole on the reference run).
+_GRID_POINTS = 61
+
+_NO_SCENARIO = ('no scenario in this bag (recorded outside the demo?): '
+                'Cartesian errors need the arm geometry and are skipped')
+
+
+# ---------------------------------------------------------------------------
+# numbers
+
+def recorded_config(run: RunData) -> tuple[CompensatorConfig, list[str]]:
+    """The compensator configuration the run was recorded with.
+
+    Fields come from the bag's recorded ``ff_compensator`` parameters; missing
+    ones from the servo's recorded gains, then from DESIGN.md's defaults
+    (Kv = 150 1/s, Kp = 37.5 1/s, w_m = 0.7 rad/s, p = 1e-4, zoh). The period
+    is the taught data's.
+
+    Returns
+    -------
+    config : CompensatorConfig
+    notes : list of str
+        One line per field that was not recorded.
+    """
+    recorded = run.parameters.get('ff_compensator', {})
+    servo = run.parameters.get('servo_sim', {})
+    names = {f.name for f in fields(CompensatorConfig)}
+    values: dict[str, Any] = {k: v for k, v in recorded.items()
+                              if k in names and k not in ('joint_names', 'period')}
+    notes = []
+    for key in ('kv', 'kp', 'w_max'):
+        if key not in values and key in servo:
+            values[key] = servo[key]
+            notes.append(f'{key} not recorded for ff_compensator: using servo_sim\'s {servo[key]!r}')
+    defaults = CompensatorConfig()
+    for key in ('kv', 'kp', 'w_max', 'p', 'discretization'):
+        if key not in values:
+            notes.append(f'{key} not recorded: using the default {getattr(defaults, key)!r}')
+    values['period'] = run.period
+    try:
+        cfg = CompensatorConfig(**values).with_values()
+    except (TypeError, ValueError) as exc:
+        notes.append(f'recorded compensator parameters are invalid ({exc}): using the defaults')
+        cfg = CompensatorConfig(period=run.period)
+    return cfg, notes
+
+
+def run_pole(run: RunData, cfg: CompensatorConfig) -> tuple[float | None, str]:
+    """The pole the run's compensator used, and how it was found.
+
+    The recorded selection summary's ``mu [1/s]`` (written with ``repr``, so
+    exact) when present; otherwise recomputed from the taught data with the
+    recorded configuration, as the compensator does at start-up.
+
+    Returns
+    -------
+    mu : float or None
+        In 1/s; None for the uncompensated loop (``selection='none'``).
+    source : str
+        'paper', 'exact', 'fixed' or 'none', with ' (recomputed)' appended
+        when the bag holds no selection summary.
+    """
+    sel = run.selection
+    text = str(sel.get('mu [1/s]', '')).strip()
+    if text:
+        source = str(sel.get('selection', cfg.selection))
+        if text.startswith('none'):
+            return None, 'none'
+        try:
+            return float(text), source
+        except ValueError:
+            pass
+    kwargs = {} if cfg.mu_range is None else {'mu_range': cfg.mu_range}
+    if cfg.pole != 0.0:
+        return float(cfg.pole), 'fixed (recomputed)'
+    if cfg.selection == 'none':
+        return None, 'none (recomputed)'
+    if cfg.selection == 'exact':
+        res = select_pole_exact(run.taught, cfg.w_max, cfg.kv, cfg.kp, cfg.period,
+                                discretization=cfg.discretization, **kwargs)
+        return float(res.mu), 'exact (recomputed)'
+    res = select_pole_for_trajectory(run.taught, cfg.w_max, cfg.kv, cfg.period, cfg.p,
+                                     method='newton', **kwargs)
+    return float(res.mu), 'paper (recomputed)'
+
+
+def _paper_mu_m(run: RunData, cfg: CompensatorConfig) -> tuple[float | None, str]:
+    kwargs = {} if cfg.mu_range is None else {'mu_range': cfg.mu_range}
+    try:
+        res = select_pole_for_trajectory(run.taught, cfg.w_max, cfg.kv, cfg.period, cfg.p,
+                                         method='newton', **kwargs)
+    except InfeasibleTrajectoryError as exc:
+        return None, str(exc)
+    return float(res.mu), ''
+
+
+def _window(run: RunData, window: tuple[float, float] | None) -> tuple[tuple[float, float], str]:
+    if window is not None:
+        return (float(window[0]), float(window[1])), 'given'
+    return deceleration_window(run.taught, run.period), 'deceleration_window'
+
+
+def _floats(values: NDArray[Any]) -> list[float | None]:
+    return [None if not math.isfinite(float(v)) else float(v) for v in np.asarray(values).ravel()]
+
+
+def _opt(value: float | None) -> float | None:
+    return None if value is None or not math.isfinite(value) else float(value)
+
+
+def report_numbers(run: RunData, *, window: tuple[float, float] | None = None,
+                   metrics: RunMetrics | None = None) -> dict[str, Any]:
+    """Every number the report prints and stores in ``report.json``.
+
+    Parameters
+    ----------
+    run : RunData
+        From :func:`ff_bringup.run_data.load_run`.
+    window : (float, float), optional
+        [start, stop] in s from the first sample for the windowed contouring
+        RMS; default :func:`ff_bringup.run_data.deceleration_window`.
+    metrics : RunMetrics, optional
+        ``evaluate(run, window=...)`` if already computed (same window).
+
+    Returns
+    -------
+    dict
+        JSON-ready (NaN -> None). Per-joint values are lists in the order of
+        ``joint_names``. Keys: ``bag``, ``joint_names``, ``period`` [s],
+        ``n_samples``, ``complete``, ``selection`` (how mu was found),
+        ``discretization``, ``kv``, ``kp`` [1/s], ``p``, ``w_max`` [rad/s],
+        ``mu`` [1/s] (None: uncompensated), ``mu_m`` [1/s] (eq. 22 for this
+        run's dr_m, None if infeasible), ``eta`` (eq. 21), ``dr_m`` [rad],
+        ``dr_m_joint`` (name), ``dr_m_joint_index``, ``dr_m_sample``,
+        ``dr_m_time`` [s], ``predicted_peak`` [rad/s] (eq. 19 at mu and dr_m;
+        None when uncompensated), ``simulated_peak`` [rad/s] (exact check:
+        unsaturated simulation of the taught data through the recorded
+        compensator and the servo model), ``rms_error``, ``max_error`` [rad]
+        (r - y), ``cartesian_rms``, ``cartesian_max`` [m] (time-synchronous
+        |p_r - p_y|), ``contour_rms``, ``contour_max`` [m] (distance to the
+        reference path), ``window`` [s], ``window_source``,
+        ``window_contour_rms``, ``window_cartesian_rms`` [m], ``peak_w``
+        [rad/s] (recorded), ``saturated`` (samples per joint), ``notes``.
+        The Cartesian values are None when the bag has no scenario.
+    """
+    cfg, notes = recorded_config(run)
+    win, win_source = _window(run, window)
+    if metrics is None:
+        metrics = evaluate(run, window=win)
+    mu, source = run_pole(run, cfg)
+    r = run.taught
+    dr = max_differential_input(r)
+    eta = decay_horizon(cfg.kv, cfg.period, cfg.p)
+    mu_m, infeasible = _paper_mu_m(run, cfg)
+    if infeasible:
+        notes.append(f'mu_m: {infeasible}')
+    if mu is None:
+        _, _, w_unc = simulate(r, cfg.kp, cfg.kv, cfg.period)
+        sim = np.max(np.abs(w_unc), axis=0)
+        predicted = None
+    else:
+        sim = simulated_peak(r, mu, cfg.kv, cfg.kp, cfg.period,
+                             discretization=cfg.discretization)
+        predicted = float(peak_control_input(mu, dr.value, cfg.kv, cfg.period, eta))
+    window_sync = None
+    if metrics.cartesian_error is not None:
+        first = int(np.ceil(win[0] / run.period - 1e-9))
+        last = min(int(np.floor(win[1] / run.period + 1e-9)) + 1, metrics.cartesian_error.size)
+        s = metrics.cartesian_error[first:last]
+        window_sync = float(np.sqrt(np.mean(s * s))) if s.size else None
+    elif forward_kinematics(run) is None:
+        notes.append(_NO_SCENARIO)
+    if not metrics.complete:
+        notes.append(f'incomplete run: {metrics.n_commands} commands and {metrics.n_states} '
+                     f'joint states for {metrics.n_taught} taught samples (missing samples '
+                     f'are left out of the errors)')
+    return {
+        'bag': str(run.path),
+        'joint_names': list(run.joint_names),
+        'period': run.period,
+        'n_samples': int(r.shape[0]),
+        'complete': bool(metrics.complete),
+        'selection': source,
+        'discretization': cfg.discretization if mu is not None else None,
+        'kv': cfg.kv, 'kp': cfg.kp, 'p': cfg.p, 'w_max': metrics.w_max,
+        'mu': mu,
+        'mu_m': mu_m,
+        'eta': eta,
+        'dr_m': dr.value,
+        'dr_m_joint': run.joint_names[dr.joint],
+        'dr_m_joint_index': dr.joint,
+        'dr_m_sample': dr.sample,
+        'dr_m_time': dr.sample * run.period,
+        'predicted_peak': predicted,
+        'simulated_peak': _floats(sim),
+        'rms_error': _floats(metrics.rms_error),
+        'max_error': _floats(metrics.max_error),
+        'cartesian_rms': _opt(metrics.cartesian_rms),
+        'cartesian_max': _opt(metrics.cartesian_max),
+        'contour_rms': _opt(metrics.contour_rms),
+        'contour_max': _opt(metrics.contour_max),
+        'window': [win[0], win[1]],
+        'window_source': win_source,
+        'window_contour_rms': _opt(metrics.window_contour_rms),
+        'window_cartesian_rms': _opt(window_sync),
+        'peak_w': _floats(metrics.peak_w),
+        'saturated': [int(v) for v in metrics.saturated],
+        'notes': notes,
+    }
+
+
+def format_text(run: RunData, metrics: RunMetrics, numbers: dict[str, Any],
+                figures: Sequence[Path] = ()) -> str:
+    """The printed report: the demo's summary, the windowed error, the figures."""
+    from .demo import format_report   # demo imports the recorder (rclpy): only here
+
+    lines = [format_report(run, metrics)]
+    lo, hi = numbers['window']
+    what = ('deceleration window' if numbers['window_source'] == 'deceleration_window'
+            else 'given window')
+    if numbers['window_contour_rms'] is not None:
+        lines.append(f'{what} [{lo:.3f} s, {hi:.3f} s] (Table I\'s interval, ours):')
+        lines.append(f'  contouring [mm]    RMS {numbers["window_contour_rms"] * 1e3:.3f}  '
+                     f'(Cartesian |p_r - p_y| RMS {numbers["window_cartesian_rms"] * 1e3:.3f})')
+    mu = numbers['mu']
+    mu_txt = 'none (uncompensated)' if mu is None else f'{mu:.3f} 1/s ({numbers["selection"]})'
+    mu_m = numbers['mu_m']
+    lines.append(f'pole: mu {mu_txt}; paper criterion mu_m '
+                 f'{"infeasible" if mu_m is None else f"{mu_m:.3f} 1/s"} '
+                 f'(eq. 22, dr_m {numbers["dr_m"]:.4e} rad on {numbers["dr_m_joint"]})')
+    lines += [f'note: {n}' for n in numbers['notes']]
+    lines += [f'figure: {p}' for p in figures]
+    return '\n'.join(lines)
+
+
+# ---------------------------------------------------------------------------
+# figures
+
+def fig8_curves(run: RunData, cfg: CompensatorConfig, *, mu_run: float | None = None,
+                points: int = _GRID_POINTS) -> dict[str, NDArray[np.float64]]:
+    """The curves of Fig. 8 on a mu grid.
+
+    Parameters
+    ----------
+    run : RunData
+    cfg : CompensatorConfig
+        Kv, Kp, T, p and discretization (see :func:`recorded_config`).
+    mu_run : float, optional
+        The run's pole [1/s]; the grid is widened to include it.
+    points : int
+        Grid points over the paper's range [-3Kv/2, -Kv/2] (more, in
+        proportion, when widened).
+
+    Returns
+    -------
+    dict
+        ``mu`` [1/s] (increasing), ``predicted`` (eq. 19 at dr_m, eta of
+        eq. 21) and ``simulated`` (max over joints of the unsaturated
+        simulated peak, recorded discretization) [rad/s].
+    """
+    lo, hi = -1.5 * cfg.kv, -0.5 * cfg.kv
+    n = points
+    if mu_run is not None and not lo <= mu_run <= hi:
+        span = hi - lo
+        lo, hi = min(lo, 1.05 * mu_run), max(hi, 0.95 * mu_run)
+        n = int(min(4 * points, max(points, points * (hi - lo) / span)))
+    mu = np.linspace(lo, hi, n)
+    if mu_run is not None and not np.any(mu == mu_run):
+        mu = np.sort(np.append(mu, mu_run))
+    dr = max_differential_input(run.taught)
+    eta = decay_horizon(cfg.kv, cfg.period, cfg.p)
+    predicted = np.asarray(peak_control_input(mu, dr.value, cfg.kv, cfg.period, eta))
+    simulated = np.array([np.max(simulated_peak(run.taught, m, cfg.kv, cfg.kp, cfg.period,
+                                                discretization=cfg.discretization))
+                          for m in mu])
+    return {'mu': mu, 'predicted': predicted, 'simulated': simulated}
+
+
+def _footer(fig: Any, command: str) -> None:
+    fig.text(0.01, 0.008, command, fontsize=7, family='monospace', color='0.35',
+             ha='left', va='bottom')
+
+
+def plot_fig8(run: RunData, numbers: dict[str, Any], path: Path, *, command: str) -> Path:
+    """Write Fig. 8: predicted and simulated peak |w| against mu, PNG.
+
+    Parameters
+    ----------
+    run : RunData
+    numbers : dict
+        From :func:`report_numbers`.
+    path : Path
+        PNG to write.
+    command : str
+        The command that produced the figure (footer).
+    """
+    from matplotlib.figure import Figure
+
+    cfg, _ = recorded_config(run)
+    mu_run = numbers['mu']
+    curves = fig8_curves(run, cfg, mu_run=mu_run)
+    mu, pred, sim = curves['mu'], curves['predicted'], curves['simulated']
+    w_max = numbers['w_max']
+    fig = Figure(figsize=(7.0, 4.6), dpi=120)
+    ax = fig.add_subplot()
+    ax.plot(mu, pred, color='C0', lw=1.8,
+            label=f'predicted peak, eq. (19) (dr_m = {numbers["dr_m"]:.4e} rad, '
+                  f'eta = {numbers["eta"]})')
+    ax.plot(mu, sim, color='C1', lw=1.4, ls='--',
+            label=f'simulated peak, max over joints ({cfg.discretization}, unsaturated)')
+    ax.axhline(w_max, color='C3', lw=1.0, label=f'w_m = {w_max:g} rad/s')
+    mu_m = numbers['mu_m']
+    if mu_m is not None:
+        p_m = float(peak_control_input(mu_m, numbers['dr_m'], cfg.kv, cfg.period,
+                                       numbers['eta']))
+        ax.axvline(mu_m, color='C2', lw=0.8, ls=':')
+        ax.plot([mu_m], [p_m], 'o', color='C2', label=f'mu_m = {mu_m:.2f} 1/s (eq. 22)')
+    if mu_run is not None and (mu_m is None or abs(mu_run - mu_m) > 1e-6 * abs(mu_m)):
+        k = int(np.argmin(np.abs(mu - mu_run)))
+        ax.plot([mu_run, mu_run], [pred[k], sim[k]], 's', color='k', ms=5,
+                label=f'this run: mu = {mu_run:.2f} 1/s ({numbers["selection"]})')
+    if float(np.max(pred)) > 20 * w_max:
+        ax.set_yscale('log')
+    ax.set_xlabel('compensator pole mu [1/s]')
+    ax.set_ylabel('peak control input |w| [rad/s]')
+    sel = 'uncompensated run' if mu_run is None else f'run mu = {mu_run:.2f} 1/s'
+    ax.set_title(f'Fig. 8: peak control input against pole ({sel}; Kv = {cfg.kv:g} 1/s, '
+                 f'T = {cfg.period * 1e3:g} ms)', fontsize=9)
+    ax.grid(True, lw=0.3)
+    ax.legend(fontsize=7, loc='upper right')
+    _footer(fig, command)
+    fig.tight_layout(rect=(0, 0.03, 1, 1))
+    fig.savefig(path, format='png')
+    return path
+
+
+def plot_fig9(run: RunData, metrics: RunMetrics, numbers: dict[str, Any], path: Path, *,
+              command: str) -> Path:
+    """Write Fig. 9: w(t), r(t)/y(t) of the dr_m joint, Cartesian error; PNG.
+
+    Parameters
+    ----------
+    run : RunData
+    metrics : RunMetrics
+        ``evaluate(run, ...)``.
+    numbers : dict
+        From :func:`report_numbers`.
+    path : Path
+        PNG to write.
+    command : str
+        The command that produced the figure (footer).
+    """
+    from matplotlib.figure import Figure
+
+    j = numbers['dr_m_joint_index']
+    name = numbers['dr_m_joint']
+    t = np.arange(run.taught.shape[0]) * run.period
+    fk = forward_kinematics(run)
+    panels = 3 if fk is not None else 2
+    fig = Figure(figsize=(7.5, 2.3 * panels + 0.6), dpi=120)
+    axes = fig.subplots(panels, 1, sharex=True)
+    lo, hi = numbers['window']
+    w_max = numbers['w_max']
+
+    ax = axes[0]
+    ax.plot(t, metrics.w[:, j], color='C0', lw=0.9, drawstyle='steps-post',
+            label=f'w (recorded), {name}')
+    for sign in (1, -1):
+        ax.axhline(sign * w_max, color='C3', lw=0.8, ls='--',
+                   label=f'+-w_m = {w_max:g} rad/s' if sign > 0 else None)
+    ax.set_ylabel('control input w [rad/s]')
+    ax.set_title(f'(a) control input of {name} (carries dr_m); saturated samples '
+                 f'{numbers["saturated"][j]}', fontsize=8)
+
+    ax = axes[1]
+    ax.plot(t, run.taught[:, j], color='C0', lw=1.2, drawstyle='steps-post', label='r (taught)')
+    ax.plot(t, metrics.y[:, j], color='C1', lw=1.0, ls='--', label='y (joint state)')
+    if run.commands.count:
+        u = _grid_commands(run)
+        ax.plot(t, u[:, j], color='0.5', lw=0.5, drawstyle='steps-post', label='u (modified)')
+    ax.set_ylabel(f'{name} position [rad]')
+    ax.set_title(f'(b) realizable r(t) and following y(t) of {name}; RMS |r - y| '
+                 f'{numbers["rms_error"][j] * 1e3:.3f} mrad', fontsize=8)
+
+    if fk is not None:
+        ax = axes[2]
+        valid = ~np.isnan(metrics.y).any(axis=1)
+        contour = np.full(t.size, np.nan)
+        if np.count_nonzero(valid) >= 2:
+            contour[valid] = cartesian_error(run.taught[valid], metrics.y[valid], fk).contour
+        ax.plot(t[valid], metrics.cartesian_error * 1e3, color='C0', lw=1.0,
+                label='time-synchronous |p_r - p_y|')
+        ax.plot(t, contour * 1e3, color='C2', lw=1.0, label='contouring (distance to path)')
+        wc = numbers['window_contour_rms']
+        ax.set_title('(c) Cartesian error; contouring RMS '
+                     f'{numbers["contour_rms"] * 1e3:.3f} mm (run), '
+                     f'{wc * 1e3:.3f} mm (window)', fontsize=8)
+        ax.set_ylabel('error [mm]')
+    else:
+        axes[-1].text(0.99, 0.02, 'no scenario in this bag: Cartesian error skipped',
+                      transform=axes[-1].transAxes, ha='right', va='bottom', fontsize=7,
+                      color='C3')
+    for ax in axes:
+        ax.axvspan(lo, hi, color='0.85', zorder=0,
+                   label='deceleration window' if ax is axes[-1] else None)
+        ax.axvline(numbers['dr_m_time'], color='0.4', lw=0.6, ls=':')
+        ax.grid(True, lw=0.3)
+        ax.legend(fontsize=7, loc='upper right')
+    axes[-1].set_xlabel('time from the first sample t [s]  (dotted: dr_m sample)')
+    mu = numbers['mu']
+    head = ('uncompensated (u = r)' if mu is None else
+            f'mu = {mu:.2f} 1/s ({numbers["selection"]}), {numbers["discretization"]}')
+    fig.suptitle(f'Fig. 9: {run.path.name}: {head}', fontsize=10)
+    _footer(fig, command)
+    fig.tight_layout(rect=(0, 0.025, 1, 1))
+    fig.savefig(path, format='png')
+    return path
+
+
+def _grid_commands(run: RunData) -> NDArray[np.float64]:
+    """Recorded u on the taught grid (NaN where missing)."""
+    n = run.taught.shape[0]
+    out = np.full((n, len(run.joint_names)), np.nan)
+    t0 = run.commands.stamps[0]
+    idx = np.rint((run.commands.stamps - t0) / (run.period * 1e9)).astype(np.int64)
+    ok = (idx >= 0) & (idx < n)
+    out[idx[ok]] = run.commands.position[ok]
+    return out
+
+
+# ---------------------------------------------------------------------------
+# the command
+
+def write_report(bag: str | Path, *, out: str | Path | None = None, figures: bool = True,
+                 json_path: str | Path | None = None,
+                 window: tuple[float, float] | None = None,
+                 command: str | None = None) -> tuple[str, dict[str, Any]]:
+    """Read ``bag``, write the figures, ``report.txt`` and ``report.json``.
+
+    Parameters
+    ----------
+    bag : str or Path
+        Bag directory (or its .mcap file).
+    out : str or Path, optional
+        Directory for the outputs; default the bag directory.
+    figures : bool
+        Write the two PNGs.
+    json_path : str or Path, optional
+        Default ``out/report.json``.
+    window : (float, float), optional
+        [start, stop] in s for the windowed contouring RMS.
+    command : str, optional
+        Figure footer; default ``ros2 run ff_bringup report <bag>``.
+
+    Returns
+    -------
+    text : str
+        The printed report.
+    numbers : dict
+        :func:`report_numbers`.
+
+    Raises
+    ------
+    BagError
+        The bag cannot be read.
+    OSError
+        An output cannot be written.
+    """
+    bag = Path(bag)
+    run = load_run(bag)
+    base = run.path if run.path.is_dir() else run.path.parent
+    out_dir = Path(out) if out is not None else base
+    out_dir.mkdir(parents=True, exist_ok=True)
+    win, _ = _window(run, window)
+    metrics = evaluate(run, window=win)
+    numbers = report_numbers(run, window=window, metrics=metrics)
+    cmd = command or f'ros2 run ff_bringup report {bag}'
+    written: list[Path] = []
+    if figures:
+        written.append(plot_fig8(run, numbers, out_dir / FIG8_NAME, command=cmd))
+        written.append(plot_fig9(run, metrics, numbers, out_dir / FIG9_NAME, command=cmd))
+    numbers['figures'] = [str(p) for p in written]
+    text = format_text(run, metrics, numbers, written)
+    (out_dir / TEXT_NAME).write_text(text.lstrip('\n') + '\n', encoding='utf-8')
+    jpath = Path(json_path) if json_path is not None else out_dir / JSON_NAME
+    jpath.write_text(json.dumps(numbers, indent=1) + '\n', encoding='utf-8')
+    return text, numbers
+
+
+def _strip_ros_args(argv: list[str]) -> list[str]:
+    """Drop ``--ros-args ... [--]`` (as ``ros2 run`` may pass) without importing rclpy."""
+    out, skipping = [], False
+    for arg in argv:
+        if arg == '--ros-args':
+            skipping = True
+        elif skipping and arg == '--':
+            skipping = False
+        elif not skipping:
+            out.append(arg)
+    return out
+
+
+def _parse(argv: Sequence[str]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog='ros2 run ff_bringup report',
+        description='Report on a pipeline bag: selection summary, errors, and PNG figures '
+                    '(the paper\'s Figs. 8 and 9) written next to the bag. No ROS graph needed.')
+    parser.add_argument('bag', help='bag directory (metadata.yaml + .mcap)')
+    parser.add_argument('--out', default=None,
+                        help='directory for figures, report.txt and report.json '
+                             '(default: the bag directory)')
+    parser.add_argument('--no-figures', action='store_true', help='do not write the PNGs')
+    parser.add_argument('--json', default=None, metavar='PATH',
+                        help='where to write the numbers as JSON (default: OUT/report.json)')
+    parser.add_argument('--window', nargs=2, type=float, default=None,
+                        metavar=('START', 'STOP'),
+                        help='interval [s from the first sample] for the windowed contouring '
+                             'RMS (default: the deceleration window of the dr_m joint)')
+    args = parser.parse_args(argv)
+    if args.window is not None and not 0.0 <= args.window[0] < args.window[1]:
+        parser.error(f'--window needs 0 <= START < STOP, got {args.window[0]:g} '
+                     f'{args.window[1]:g}')
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run ff_bringup report``; 0 on success, 1 on any error."""
+    args = _parse(_strip_ros_args(list(sys.argv[1:] if argv is None else argv)))
+    try:
+        text, _ = write_report(args.bag, out=args.out, figures=not args.no_figures,
+                               json_path=args.json,
+                               window=None if args.window is None else tuple(args.window))
+    except BagError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 1
+    except OSError as exc:
+        print(f'error: cannot write the report: {exc}', file=sys.stderr)
+        return 1
+    except Exception as exc:  # noqa: BLE001 - a bad bag gets one line, never a traceback
+        print(f'error: cannot report on {args.bag}: {type(exc).__name__}: {exc}',
+              file=sys.stderr)
+        return 1
+    print(text)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
