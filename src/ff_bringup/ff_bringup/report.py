@@ -38,7 +38,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from ff_compensator.compensator import compensate, simulated_peak
+from ff_compensator.compensator import simulated_peak
 from ff_compensator.config import CompensatorConfig
 from ff_compensator.evaluation import cartesian_error
 from ff_compensator.pole_selection import (InfeasibleTrajectoryError, decay_horizon,
@@ -47,7 +47,8 @@ from ff_compensator.pole_selection import (InfeasibleTrajectoryError, decay_hori
 from servo_sim.drive import simulate
 
 from .bag import BagError
-from .run_data import RunData, RunMetrics, deceleration_window, evaluate, forward_kinematics, load_run
+from .run_data import (RunData, RunMetrics, deceleration_window, evaluate, forward_kinematics,
+                       load_run)
 
 __all__ = ['FIG8_NAME', 'FIG9_NAME', 'TEXT_NAME', 'JSON_NAME', 'recorded_config', 'run_pole',
            'report_numbers', 'format_text', 'fig8_curves', 'plot_fig8', 'plot_fig9',
@@ -92,7 +93,8 @@ def recorded_config(run: RunData) -> tuple[CompensatorConfig, list[str]]:
     for key in ('kv', 'kp', 'w_max'):
         if key not in values and key in servo:
             values[key] = servo[key]
-            notes.append(f'{key} not recorded for ff_compensator: using servo_sim\'s {servo[key]!r}')
+            notes.append(f'{key} not recorded for ff_compensator: '
+                         f'using servo_sim\'s {servo[key]!r}')
     defaults = CompensatorConfig()
     for key in ('kv', 'kp', 'w_max', 'p', 'discretization'):
         if key not in values:
