@@ -11,7 +11,7 @@ RUN := tools/with_env
 PKG_SOURCES := $(shell find src -type f \( -name '*.py' -o -name '*.xml' -o -name '*.cfg' -o -name '*.yaml' -o -path '*/resource/*' \) -not -path '*/__pycache__/*' 2>/dev/null)
 PYTEST_ARGS ?=
 
-.PHONY: all setup build demo test bench table1 clean distclean
+.PHONY: all setup build demo test bench table1 reference clean distclean
 
 all: demo
 
@@ -45,6 +45,13 @@ bench: build
 	$(RUN) python bench/bench_core.py
 	$(RUN) python bench/bench_planner.py
 	$(RUN) python bench/bench_stream.py
+
+table1: build
+	$(RUN) ros2 run ff_bringup table1
+
+# Regenerate the committed reference runs in bags/reference (one bag per Table I row).
+reference: build
+	$(RUN) ros2 run ff_bringup table1 --reference
 
 clean:
 	rm -rf $(WS)/build $(WS)/install $(WS)/log

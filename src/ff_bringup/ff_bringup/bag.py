@@ -23,13 +23,17 @@ This module imports no rclpy.
 
 from __future__ import annotations
 
+import os
+import time
+from pathlib import Path
 from typing import Any
 
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
                                 QosReliability, QosTime)
 from rosbags.typesys import Stores, get_typestore
 
-__all__ = ['TYPESTORE', 'DEFAULT_TOPICS', 'CUSTOM_KEYS', 'qos_from_rclpy', 'BagError']
+__all__ = ['TYPESTORE', 'DEFAULT_TOPICS', 'CUSTOM_KEYS', 'qos_from_rclpy', 'BagError',
+           'default_bag_path']
 
 #: Jazzy's message definitions (rosbag2 metadata version 9 stores their RIHS01 hashes).
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -49,6 +53,12 @@ _INFINITE_NS = 0x7FFF_FFFF_FFFF_FFFF
 
 class BagError(RuntimeError):
     """A bag cannot be opened or read; the message names the path and the cause."""
+
+
+def default_bag_path(prefix: str = 'run') -> str:
+    """``$FF_BAGS_DIR`` (default ``./bags``) / ``<prefix>_<UTC timestamp>``."""
+    base = os.environ.get('FF_BAGS_DIR', 'bags')
+    return str(Path(base) / time.strftime(f'{prefix}_%Y%m%d_%H%M%S', time.gmtime()))
 
 
 def _qos_time(duration: Any) -> QosTime:

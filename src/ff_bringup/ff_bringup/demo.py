@@ -18,7 +18,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .pipeline import PipelineResult, run_pipeline
-from .record import default_bag_path
+from .bag import default_bag_path
 from .run_data import RunData, RunMetrics, evaluate, load_run
 
 __all__ = ['main', 'format_report']

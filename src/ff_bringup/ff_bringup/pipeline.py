@@ -93,6 +93,12 @@ class PipelineResult:
     elapsed: float = 0.0
 
 
+#: Subscriptions that must exist before the run is triggered: the servo and the
+#: recorder on the command stream, the recorder on the servo's outputs.
+#: (taught_data needs no gate: it is transient_local.)
+READY_SUBSCRIBERS = {'/modified_taught_data': 2, '/joint_states': 1, '/control_input': 1}
+
+
 class _Monitor:
     """A small in-process node that follows the run on /diagnostics.
 
@@ -129,6 +135,16 @@ class _Monitor:
                 self.answered = int(values.get('steps', 0))
             if status.level == self._error_level and 'rejected' in status.message:
                 self.errors.append(status.message)
+
+    def wait_for_subscribers(self, counts: Mapping[str, int], timeout: float) -> str:
+        """Spin until each topic has its count of subscribers; '' or an error message."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            missing = {t: n for t, n in counts.items() if self.node.count_subscribers(t) < n}
+            if not missing:
+                return ''
+            self.spin_for(0.05)
+        return f'subscribers did not appear within {timeout:.0f} s: {missing}'
 
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds
@@ -200,14 +216,20 @@ def run_pipeline(bag: str | Path, *, compensator: Mapping[str, Any] | None = Non
     t_start = time.monotonic()
     try:
         for spec in specs:
+            if spec.name == 'trajectory_planner':
+                # The planner triggers the run: start it only once the recorder (and the
+                # servo) subscribe to everything the stream produces, or the bag would
+                # miss the first samples of a topic discovered late.
+                result.error = monitor.wait_for_subscribers(READY_SUBSCRIBERS, timeout=30.0)
+                if result.error:
+                    break
             out = open(logs / f'{spec.name}.log', 'wb')  # noqa: SIM115 - closed by the child
             procs[spec.name] = subprocess.Popen(
                 [executable(spec.package, spec.executable), *ros_args(spec.params)],
                 env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
             out.close()
-            monitor.spin_for(0.3 if spec.name != 'trajectory_planner' else 0.0)
         last_report = 0.0
-        while time.monotonic() - t_start < timeout:
+        while not result.error and time.monotonic() - t_start < timeout:
             monitor.spin_for(0.1)
             s = monitor.stream
             total = int(s.get('total', 0) or 0)
@@ -229,7 +251,8 @@ def run_pipeline(bag: str | Path, *, compensator: Mapping[str, Any] | None = Non
                 result.completed = s.get('state') == 'complete'
                 break
         else:
-            result.error = f'timed out after {timeout:.0f} s (logs in {logs})'
+            if not result.error:
+                result.error = f'timed out after {timeout:.0f} s (logs in {logs})'
         s = monitor.stream
         result.late = int(s.get('late', 0) or 0)
         result.max_lateness_ms = float(s.get('max lateness [ms]', 0.0) or 0.0)

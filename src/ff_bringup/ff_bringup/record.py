@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import importlib
 import json
-import os
-import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -37,17 +35,11 @@ from rosbags.rosbag2.writer import WriterError
 
 from servo_sim.ros_params import spin_node
 
-from .bag import CUSTOM_KEYS, DEFAULT_TOPICS, TYPESTORE, qos_from_rclpy
+from .bag import CUSTOM_KEYS, DEFAULT_TOPICS, TYPESTORE, default_bag_path, qos_from_rclpy
 
-__all__ = ['RecorderNode', 'main', 'default_bag_path']
+__all__ = ['RecorderNode', 'main']
 
 PIPELINE_NODES = ('trajectory_planner', 'ff_compensator', 'servo_sim')
-
-
-def default_bag_path(prefix: str = 'run') -> str:
-    """``$FF_BAGS_DIR`` (default ``./bags``) / ``<prefix>_<UTC timestamp>``."""
-    base = os.environ.get('FF_BAGS_DIR', 'bags')
-    return str(Path(base) / time.strftime(f'{prefix}_%Y%m%d_%H%M%S', time.gmtime()))
 
 
 def _msg_class(msgtype: str) -> Any:
