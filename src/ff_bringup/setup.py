@@ -23,6 +23,10 @@ setup(
         'console_scripts': [
             'record = ff_bringup.record:main',
             'demo = ff_bringup.demo:main',
+            'replay = ff_bringup.replay:main',
+            'report = ff_bringup.report:main',
+            'table1 = ff_bringup.table1:main',
+            'recover = ff_bringup.recover:main',
         ],
     },
 )
