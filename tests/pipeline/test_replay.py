@@ -251,3 +251,30 @@ def test_replayed_taught_data_is_transient_local(graph, demo_bag, recorded):
                              got.append, qos, raw=True)
     wait_for(lambda: got, timeout=5.0, what='latched taught_data')
     assert got == recorded['/taught_data'][2]
+
+
+@pytest.mark.ros
+def test_recorded_taught_data_drives_a_fresh_compensator_and_servo(graph, demo_bag):
+    """Issue 5: a recorded taught_data drives a fresh compensator and servo, which
+    reproduce the recorded run's commands and joint states exactly (lockstep)."""
+    from ff_bringup.run_data import load_run
+    from ff_compensator.node import CompensatorNode
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+    from servo_sim.node import ServoSimNode
+
+    run = load_run(demo_bag)
+    comp = graph.add(CompensatorNode(context=graph.context, parameter_overrides=[
+        Parameter('wait_for_subscribers', value=1), Parameter('start_delay', value=0.2)]))
+    graph.add(ServoSimNode(context=graph.context))
+    probe = graph.node('probe')
+    states: list[Any] = []
+    probe.create_subscription(JointState, '/joint_states', states.append,
+                              QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE))
+    wait_for(lambda: comp.command_pub.get_subscription_count() >= 1, what='servo matched')
+    wait_for(lambda: probe.count_publishers('/joint_states') >= 1, what='servo outputs')
+    options = ReplayOptions(topics=('/taught_data',), delay=0.2, grace=0.0)
+    graph.add(ReplayNode(load_selection(demo_bag, options), options, context=graph.context))
+    wait_for(lambda: len(states) == run.taught.shape[0], timeout=30.0, what='every answer')
+    np.testing.assert_array_equal(comp.prepared.commands, run.commands.position)
+    np.testing.assert_array_equal(np.array([m.position for m in states]), run.states.position)
