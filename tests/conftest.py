@@ -26,3 +26,18 @@ for pkg in ('ff_compensator', 'servo_sim', 'trajectory_planner', 'ff_bringup'):
     path = str(ROOT / 'src' / pkg)
     if path not in sys.path:
         sys.path.append(path)
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture
+def graph():
+    """An rclpy context with a spinning executor (tests/ros_helpers.py: Graph), closed after."""
+    from ros_helpers import Graph
+
+    g = Graph()
+    try:
+        yield g
+    finally:
+        g.close()
