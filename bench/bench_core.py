@@ -31,12 +31,12 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-for pkg in ('servo_sim', 'ff_compensator'):
+for pkg in ('ff_common', 'servo_sim', 'ff_compensator'):
     sys.path.insert(0, str(ROOT / 'src' / pkg))
 
 from ff_compensator.compensator import compensate, compensator_tf, simulated_peak  # noqa: E402
 from ff_compensator.pole_selection import select_pole  # noqa: E402
-from servo_sim.drive import _step_kernel, discretize_drive, simulate  # noqa: E402
+from ff_common.servo_model import discretize_drive, simulate, step_kernel  # noqa: E402
 
 KV, KP, T, W_M, MU, MU_FAST = 150.0, 37.5, 0.002, 0.7, -165.0, -1500.0
 
@@ -83,7 +83,7 @@ def loop_exact_check(r: np.ndarray, b: np.ndarray, a: np.ndarray) -> np.ndarray:
         u = b0 * x + z1
         z1 = b1 * x - a1 * u + z2
         z2 = b2 * x - a2 * u
-        y, v, w, _ = _step_kernel(y, v, u + r0, KP, None, d)
+        y, v, w, _ = step_kernel(y, v, u + r0, KP, None, d)
         peak = np.maximum(peak, np.abs(w))
     return peak
 

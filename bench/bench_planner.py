@@ -21,7 +21,8 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'src' / 'trajectory_planner'))
+for _pkg in ('ff_common', 'trajectory_planner'):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'src' / _pkg))
 
 import numpy as np  # noqa: E402
 

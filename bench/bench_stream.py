@@ -7,7 +7,7 @@ same run, each for ``--samples N`` periods (default 5000, i.e. 10 s each):
 
 1. **DeadlineStreamer** (ours): a child process with an rclpy node publishing
    ``sensor_msgs/JointState`` (3 joints) on a reliable, keep-last depth-1000
-   topic from :class:`servo_sim.deadline.DeadlineStreamer`'s own thread,
+   topic from :class:`ff_common.deadline.DeadlineStreamer`'s own thread,
    while the main thread spins a SingleThreadedExecutor (as the compensator
    node does). Lateness is the streamer's own per-sample record: publish
    start time minus due time ``t0 + n T`` on the monotonic clock.
@@ -83,7 +83,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / 'src' / 'servo_sim'))
+for _pkg in ('ff_common', 'servo_sim'):
+    sys.path.insert(0, str(ROOT / 'src' / _pkg))
 
 PERIOD = 0.002
 PERIOD_NS = 2_000_000
@@ -203,7 +204,7 @@ def child_deadline(samples: int) -> int:
     from rclpy.task import Future
     from sensor_msgs.msg import JointState
 
-    from servo_sim.deadline import DeadlineStreamer
+    from ff_common.deadline import DeadlineStreamer
     rclpy.init()
     node = rclpy.create_node('bench_stream_deadline')
     pub = node.create_publisher(JointState, TOPIC, qos)

@@ -5,7 +5,7 @@ Usage::
     .venv/bin/python docs/models_numbers.py
 
 Pure core only (no ROS).  The zoh/tustin comparison uses the synthetic taught
-data of ``ff_compensator._synthetic.triangular_profile`` (rest-to-rest,
+data of ``ff_compensator.synthetic.triangular_profile`` (rest-to-rest,
 1.5 rad/s^2, dr_m = 1.1741e-3 rad on joint 2), not the planner's trajectory.
 """
 
@@ -19,15 +19,16 @@ import numpy as np
 from scipy import signal
 
 ROOT = Path(__file__).resolve().parents[1]
-for pkg in ('servo_sim', 'ff_compensator'):
+for pkg in ('ff_common', 'servo_sim', 'ff_compensator'):
     sys.path.insert(0, str(ROOT / 'src' / pkg))
 
-from ff_compensator._synthetic import triangular_profile  # noqa: E402
+from ff_compensator.synthetic import triangular_profile  # noqa: E402
 from ff_compensator.compensator import compensate, simulated_peak  # noqa: E402
 from ff_compensator.evaluation import saturated_samples, tracking_error  # noqa: E402
 from ff_compensator.pole_selection import (  # noqa: E402
-    decay_horizon, max_differential_input, peak_control_input, select_pole, select_pole_exact)
-from servo_sim.drive import closed_loop_tf, simulate  # noqa: E402
+    decay_horizon, peak_control_input, select_pole, select_pole_exact)
+from ff_common.servo_model import closed_loop_tf, simulate  # noqa: E402
+from ff_common.taught import max_differential_input  # noqa: E402
 
 KV, KP, T, P, W_M = 150.0, 37.5, 0.002, 1e-4, 0.7
 

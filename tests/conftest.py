@@ -22,7 +22,7 @@ os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 # tests/ros_helpers.py is shared by the node and pipeline tests.
 sys.path.insert(0, str(ROOT / 'tests'))
 
-for pkg in ('ff_compensator', 'servo_sim', 'trajectory_planner', 'ff_bringup'):
+for pkg in ('ff_common', 'ff_compensator', 'servo_sim', 'trajectory_planner', 'ff_bringup'):
     path = str(ROOT / 'src' / pkg)
     if path not in sys.path:
         sys.path.append(path)

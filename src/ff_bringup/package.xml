@@ -9,6 +9,7 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>ff_compensator</exec_depend>
+  <exec_depend>ff_common</exec_depend>
   <exec_depend>servo_sim</exec_depend>
   <exec_depend>trajectory_planner</exec_depend>
   <exec_depend>std_msgs</exec_depend>

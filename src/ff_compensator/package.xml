@@ -15,7 +15,7 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>servo_sim</exec_depend>
+  <exec_depend>ff_common</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

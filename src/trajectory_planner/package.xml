@@ -7,6 +7,7 @@
   <maintainer email="maintainers@users.noreply.github.com">ff_compensator maintainers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>ff_common</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>

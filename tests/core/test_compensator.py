@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from ff_compensator._synthetic import triangular_profile
+from ff_compensator.synthetic import triangular_profile
 from ff_compensator.compensator import compensate, compensator_tf, simulated_peak
 from ff_compensator.evaluation import saturated_samples, tracking_error
-from servo_sim.drive import simulate
+from ff_common.servo_model import simulate
 
 KV, KP, T, W_M = 150.0, 37.5, 0.002, 0.7
 M_FINE = 50          # sub-steps per period of the independent continuous simulations

@@ -7,7 +7,7 @@ import importlib
 
 import pytest
 
-MODULES = ['servo_sim.validation', 'servo_sim.drive', 'ff_compensator.compensator',
+MODULES = ['ff_common.validation', 'ff_common.servo_model', 'ff_common.taught', 'ff_common.deadline', 'servo_sim.drive', 'ff_compensator.compensator',
            'ff_compensator.pole_selection', 'ff_compensator.evaluation']
 
 

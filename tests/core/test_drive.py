@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 from scipy import linalg, signal
 
-from ff_compensator._synthetic import triangular_profile
+from ff_compensator.synthetic import triangular_profile
 from ff_compensator.compensator import compensate
 from ff_compensator.evaluation import saturated_samples
-from servo_sim import drive as drv
-from servo_sim.drive import Drive, closed_loop_tf, discretize_drive, simulate
+from ff_common import servo_model
+from ff_common.servo_model import closed_loop_tf, discretize_drive, simulate
+from servo_sim.drive import Drive
 
 KV, KP, T, W_M = 150.0, 37.5, 0.002, 0.7
 
@@ -66,7 +67,7 @@ def test_unsaturated_fast_path_equals_sequential_step():
     u = random_commands(n=5000)
     y, y_dot, w = simulate(u, KP, KV, T)
     d = discretize_drive(KV, T)
-    ys, vs, ws, sat = drv._simulate_sequential(u, KP, None, d, u[0].copy(), np.zeros(u.shape[1]))
+    ys, vs, ws, sat = servo_model._simulate_sequential(u, KP, None, d, u[0].copy(), np.zeros(u.shape[1]))
     np.testing.assert_allclose(y, ys, rtol=0, atol=1e-12)
     np.testing.assert_allclose(y_dot, vs, rtol=0, atol=1e-12)
     np.testing.assert_allclose(w, ws, rtol=0, atol=1e-12)

@@ -12,7 +12,7 @@ from ff_compensator.evaluation import (
     time_window,
     tracking_error,
 )
-from servo_sim.validation import check_positive
+from ff_common.validation import check_positive
 
 
 def identity_fk(q: np.ndarray) -> np.ndarray:

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from ff_compensator import pole_selection as ps
-from ff_compensator._synthetic import triangular_profile
+from ff_compensator.synthetic import triangular_profile
 from ff_compensator.compensator import simulated_peak
+from ff_common.taught import max_differential_input
 from ff_compensator.pole_selection import (
     InfeasibleTrajectoryError,
     decay_horizon,
-    max_differential_input,
     peak_control_input,
     select_pole,
     select_pole_exact,

@@ -20,7 +20,7 @@ from ff_bringup.pipeline import executable, ros_args
 from ff_compensator.compensator import compensate
 from ff_compensator.node import TAUGHT_QOS
 from ff_compensator.pole_selection import select_pole_for_trajectory
-from servo_sim.drive import simulate
+from ff_common.servo_model import simulate
 
 pytestmark = pytest.mark.ros
 QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)

@@ -10,7 +10,7 @@ from sensor_msgs.msg import JointState
 
 from ros_helpers import ramp_trajectory, wait_for, wait_matched
 from ff_compensator.compensator import compensate
-from servo_sim.drive import simulate
+from ff_common.servo_model import simulate
 from servo_sim.node import ServoSimNode
 
 pytestmark = pytest.mark.ros
@@ -67,7 +67,7 @@ def test_invalid_parameters_rejected(graph, name, value):
 def test_wall_clock_mode_runs_its_own_clock_and_holds(graph):
     """wall_clock: the drive steps on its own T clock; a gap in the commands is held
     and counted (DESIGN.md 3), and after the stream it goes idle."""
-    from servo_sim.deadline import DeadlineStreamer
+    from ff_common.deadline import DeadlineStreamer
 
     servo = graph.add(ServoSimNode(context=graph.context, parameter_overrides=[
         Parameter('mode', value='wall_clock'), Parameter('idle_timeout', value=0.2)]))

@@ -18,7 +18,7 @@ from rosbags.rosbag2 import Reader
 from ff_bringup.bag import TYPESTORE
 from ff_bringup.run_data import load_run
 from ff_compensator.compensator import compensate
-from servo_sim.drive import simulate
+from ff_common.servo_model import simulate
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

@@ -26,7 +26,7 @@ from ff_bringup.bag import TYPESTORE  # noqa: E402
 from ff_bringup.pipeline import executable, ros_args  # noqa: E402
 from ff_bringup.recover import main as recover_main  # noqa: E402
 from ff_bringup.recover import recover  # noqa: E402
-from servo_sim.deadline import DeadlineStreamer  # noqa: E402
+from ff_common.deadline import DeadlineStreamer  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

@@ -25,9 +25,10 @@ from ff_bringup.run_data import deceleration_window, load_run
 from ff_compensator.compensator import compensate, simulated_peak
 from ff_compensator.evaluation import (cartesian_error, saturated_samples, time_window,
                                        tracking_error)
-from ff_compensator.pole_selection import (decay_horizon, max_differential_input,
-                                           peak_control_input, select_pole_for_trajectory)
-from servo_sim.drive import simulate
+from ff_compensator.pole_selection import (decay_horizon, peak_control_input,
+                                           select_pole_for_trajectory)
+from ff_common.servo_model import simulate
+from ff_common.taught import max_differential_input
 from trajectory_planner.kinematics import forward
 from trajectory_planner.planning import plan
 from trajectory_planner.scenario import default_scenario_path, load_scenario, scenario_from_dict

@@ -33,7 +33,7 @@ from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.rosbag2.writer import WriterError
 
-from servo_sim.ros_params import spin_node
+from ff_common.ros import spin_node
 
 from .bag import CUSTOM_KEYS, DEFAULT_TOPICS, TYPESTORE, default_bag_path, qos_from_rclpy
 

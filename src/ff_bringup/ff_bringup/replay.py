@@ -41,7 +41,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosReliability
 from rosbags.rosbag2 import Reader
 
-from servo_sim.ros_params import spin_node
+from ff_common.deadline import sleep_until
+from ff_common.ros import spin_node
 
 from .bag import BagError
 from .record import _msg_class
@@ -411,15 +412,6 @@ class ReplayNode(Node):
         """End the replay after the message in progress."""
         self._stop.set()
 
-    def _sleep_until(self, due_ns: int) -> bool:
-        """Sleep to the absolute monotonic deadline; False if stopped."""
-        while not self._stop.is_set():
-            remaining = due_ns - time.monotonic_ns()
-            if remaining <= 0:
-                return True
-            self._stop.wait(min(remaining, 50_000_000) * 1e-9)
-        return False
-
     def _wait_for_subscribers(self) -> bool:
         want = self.options.wait_for_subscribers
         if want <= 0:
@@ -443,7 +435,7 @@ class ReplayNode(Node):
             while not self._stop.is_set():
                 for k, offset in enumerate(self._offsets):
                     due = start + int(offset)
-                    if not self._sleep_until(due):
+                    if not sleep_until(due, self._stop):
                         break
                     now = time.monotonic_ns()
                     self._pubs[sel.index[k]].publish(sel.data[k])
@@ -483,7 +475,7 @@ class ReplayNode(Node):
             if t.qos.reliability == ReliabilityPolicy.RELIABLE:
                 pub.wait_for_all_acked(Duration(nanoseconds=round(remaining * 1e9)))
         # Let the last samples reach readers that acknowledge lazily.
-        self._sleep_until(time.monotonic_ns() + round(max(end - time.monotonic(), 0) * 1e9))
+        sleep_until(time.monotonic_ns() + round(max(end - time.monotonic(), 0) * 1e9), self._stop)
 
     def destroy_node(self) -> None:
         """Stop the replay thread, then destroy the node."""

@@ -42,9 +42,10 @@ from ff_compensator.compensator import simulated_peak
 from ff_compensator.config import CompensatorConfig
 from ff_compensator.evaluation import cartesian_error
 from ff_compensator.pole_selection import (InfeasibleTrajectoryError, decay_horizon,
-                                           max_differential_input, peak_control_input,
-                                           select_pole_exact, select_pole_for_trajectory)
-from servo_sim.drive import simulate
+                                           peak_control_input, select_pole_exact,
+                                           select_pole_for_trajectory)
+from ff_common.servo_model import simulate
+from ff_common.taught import max_differential_input
 
 from .bag import BagError
 from .run_data import (RunData, RunMetrics, deceleration_window, evaluate, forward_kinematics,

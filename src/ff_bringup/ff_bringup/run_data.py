@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from rosbags.rosbag2 import Reader
 
 from ff_compensator.evaluation import cartesian_error, saturated_samples, tracking_error
-from ff_compensator.taught import TrajectoryError, from_joint_trajectory
+from ff_common.taught import TrajectoryError, from_joint_trajectory
 
 from .bag import CUSTOM_KEYS, TYPESTORE, BagError
 
@@ -195,7 +195,7 @@ def deceleration_window(taught: NDArray[np.float64], period: float, *,
     (start, stop) : tuple of float
         Times in s from the first sample, stop = the dr_m sample's time.
     """
-    from ff_compensator.pole_selection import max_differential_input
+    from ff_common.taught import max_differential_input
 
     dr = max_differential_input(taught)
     acc = np.abs(np.diff(taught[:, dr.joint], 2)) / period**2   # acc[k] at sample k + 1

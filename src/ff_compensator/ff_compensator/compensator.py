@@ -27,18 +27,19 @@ Units: rad, s, 1/s.
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
 from scipy import signal
 
-from servo_sim.drive import closed_loop_tf
-from servo_sim.validation import check_negative, check_positive, check_trajectory
+from ff_common.servo_model import closed_loop_tf
+from ff_common.validation import check_negative, check_positive, check_trajectory
 
 __all__ = [
     'Discretization',
     'DISCRETIZATIONS',
+    'check_discretization',
     'compensator_tf',
     'compensate',
     'exact_check_sos',
@@ -51,10 +52,11 @@ Discretization = Literal['zoh', 'tustin']
 #: across blocks (identical result), the blocks stay in cache (about 1.5x
 #: faster on 10^6 x 6 than one pass).
 _BLOCK = 16384
-DISCRETIZATIONS: tuple[str, ...] = ('zoh', 'tustin')
+DISCRETIZATIONS: tuple[str, ...] = get_args(Discretization)
 
 
-def _check_discretization(discretization: str) -> str:
+def check_discretization(discretization: str) -> str:
+    """Return ``discretization`` if it is one of :data:`DISCRETIZATIONS`, else raise ValueError."""
     if discretization not in DISCRETIZATIONS:
         message = (f"discretization must be one of {DISCRETIZATIONS}, "
                    f"got {discretization!r}")
@@ -102,7 +104,7 @@ def compensator_tf(mu: float, kv: float, kp: float, period: float, *,
     kv = check_positive('kv', kv)
     kp = check_positive('kp', kp)
     period = check_positive('period', period)
-    _check_discretization(discretization)
+    check_discretization(discretization)
     kpkv = kp * kv
     gain = mu * mu / kpkv
     if discretization == 'zoh':
@@ -122,7 +124,7 @@ def compensator_tf(mu: float, kv: float, kp: float, period: float, *,
 
 
 def compensate(taught: npt.ArrayLike, mu: float, kv: float, kp: float, period: float, *,
-               discretization: Discretization = 'zoh') -> np.ndarray:
+               discretization: Discretization = 'zoh', check_finite: bool = True) -> np.ndarray:
     """Modified taught data u = F r for a whole trajectory (offline).
 
     Parameters
@@ -137,6 +139,8 @@ def compensate(taught: npt.ArrayLike, mu: float, kv: float, kp: float, period: f
         Sampling period T [s], > 0.
     discretization : {'zoh', 'tustin'}, optional
         Default ``'zoh'`` (DESIGN.md 2).
+    check_finite : bool, optional
+        See :func:`ff_common.validation.check_trajectory`.
 
     Returns
     -------
@@ -155,7 +159,7 @@ def compensate(taught: npt.ArrayLike, mu: float, kv: float, kp: float, period: f
     >>> round(float(u[1, 0]), 9)   # feedthrough mu^2/(Kp Kv) * dr
     0.00484
     """
-    r = check_trajectory('taught', taught)
+    r = check_trajectory('taught', taught, check_finite=check_finite)
     b, a = compensator_tf(mu, kv, kp, period, discretization=discretization)
     r0 = r[0]
     out = np.empty_like(r)
@@ -172,7 +176,7 @@ def exact_check_sos(mu: float, kv: float, kp: float, period: float, *,
     """Second-order sections of r -> w: compensator then sampled servo loop.
 
     Section 1 is F(z) from :func:`compensator_tf`, section 2 is the
-    unsaturated closed loop u -> w of :func:`servo_sim.drive.closed_loop_tf`
+    unsaturated closed loop u -> w of :func:`ff_common.servo_model.closed_loop_tf`
     (the same discretization the simulator uses).
 
     Returns
@@ -186,7 +190,8 @@ def exact_check_sos(mu: float, kv: float, kp: float, period: float, *,
 
 
 def simulated_peak(taught: npt.ArrayLike, mu: float, kv: float, kp: float, period: float, *,
-                   discretization: Discretization = 'zoh') -> np.ndarray:
+                   discretization: Discretization = 'zoh',
+                   check_finite: bool = True) -> np.ndarray:
     """Exact check: true peak |w| per joint over the whole trajectory, unsaturated.
 
     Runs the taught data through the implemented compensator and the servo
@@ -206,18 +211,15 @@ def simulated_peak(taught: npt.ArrayLike, mu: float, kv: float, kp: float, perio
         Sampling period [s], > 0.
     discretization : {'zoh', 'tustin'}, optional
         Compensator discretization, default ``'zoh'``.
+    check_finite : bool, optional
+        See :func:`ff_common.validation.check_trajectory`.
 
     Returns
     -------
     ndarray, shape (J,)
         Peak |w| [rad/s] per joint.
     """
-    r = check_trajectory('taught', taught)
-    return _simulated_peak_checked(r, mu, kv, kp, period, discretization)
-
-
-def _simulated_peak_checked(r: np.ndarray, mu: float, kv: float, kp: float, period: float,
-                            discretization: str) -> np.ndarray:
+    r = check_trajectory('taught', taught, check_finite=check_finite)
     sos = exact_check_sos(mu, kv, kp, period, discretization=discretization)
     r0 = r[0]
     zi = np.zeros((sos.shape[0], 2, r.shape[1]))

@@ -12,13 +12,14 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any, Literal, get_args
 
-from servo_sim.validation import check_positive
+from ff_common.validation import check_positive
+
+from .compensator import Discretization
 
 __all__ = ['Selection', 'Discretization', 'StartMode', 'CompensatorConfig', 'validate',
            'ConfigError']
 
 Selection = Literal['paper', 'exact', 'none']
-Discretization = Literal['zoh', 'tustin']
 StartMode = Literal['on_taught_data', 'on_service']
 
 

@@ -18,8 +18,8 @@ from typing import Callable
 import numpy as np
 import numpy.typing as npt
 
-from servo_sim.drive import SATURATION_RTOL
-from servo_sim.validation import check_nonnegative, check_positive, check_trajectory
+from ff_common.servo_model import SATURATION_RTOL
+from ff_common.validation import check_nonnegative, check_positive, check_trajectory
 
 __all__ = [
     'TrackingError',
@@ -136,7 +136,7 @@ def saturated_samples(w: npt.ArrayLike, w_max: float, *,
     """Number of saturated samples per joint.
 
     A sample counts when ``|w| >= w_max * (1 - 1e-9)``
-    (:data:`servo_sim.drive.SATURATION_RTOL`): the clipped output of the drive
+    (:data:`ff_common.servo_model.SATURATION_RTOL`): the clipped output of the drive
     sits exactly on w_max, and the relative slack keeps samples that land on
     the limit within rounding; the drive's own ``saturated`` mask uses the
     same threshold on the unclipped input.

@@ -4,7 +4,7 @@ Takes ``taught_data`` (trajectory_msgs/JointTrajectory), selects the pole at
 start-up and computes the modified taught data offline
 (:func:`ff_compensator.prepare.prepare`), then streams one
 sensor_msgs/JointState per sample on ``modified_taught_data`` every T from a
-deadline thread (:class:`servo_sim.deadline.DeadlineStreamer`). All
+deadline thread (:class:`ff_common.deadline.DeadlineStreamer`). All
 numerics live in the ROS-free modules; this file only wires topics,
 services and parameters to them.
 """
@@ -22,15 +22,15 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
-from servo_sim.deadline import DeadlineStreamer, StreamStats
-from servo_sim.ros_params import (changed_values, declare_config, diagnostic_array,
+from ff_common.deadline import DeadlineStreamer, StreamStats
+from ff_common.ros import (changed_values, declare_config, diagnostic_array,
                                   read_config_values, spin_node, stamp_from_ns)
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from .config import CompensatorConfig, ConfigError, validate
 from .prepare import Prepared, format_summary, prepare, summary_rows
-from .taught import from_joint_trajectory
+from ff_common.taught import from_joint_trajectory
 
 __all__ = ['CompensatorNode', 'main', 'TAUGHT_QOS']
 

@@ -31,32 +31,25 @@ from typing import Callable, Literal
 import numpy as np
 import numpy.typing as npt
 
-from ff_compensator.compensator import (
-    Discretization,
-    _check_discretization,
-    _simulated_peak_checked,
-    simulated_peak,
-)
-from servo_sim.validation import (
+from ff_common.taught import DifferentialInput, max_differential_input
+from ff_common.validation import (
     check_mu_range,
     check_nonnegative,
     check_open_unit_interval,
     check_positive,
     check_trajectory,
 )
+from ff_compensator.compensator import Discretization, check_discretization, simulated_peak
 
 __all__ = [
     'InfeasibleTrajectoryError',
-    'DifferentialInput',
     'PoleSelection',
     'decay_horizon',
     'peak_control_input',
     'default_mu_range',
-    'max_differential_input',
     'select_pole',
     'select_pole_for_trajectory',
     'select_pole_exact',
-    'simulated_peak',
 ]
 
 Method = Literal['newton', 'bisection']
@@ -93,19 +86,6 @@ class InfeasibleTrajectoryError(ValueError):
         self.w_max = w_max
         self.mu_slowest = mu_slowest
         self.peak = peak
-
-
-@dataclass(frozen=True)
-class DifferentialInput:
-    """Largest differential input |r[n] - r[n-1]| of a trajectory.
-
-    ``value`` [rad], ``joint`` (column index), ``sample`` n >= 1 (the step from
-    sample n-1 to sample n, i.e. at t = nT).
-    """
-
-    value: float
-    joint: int
-    sample: int
 
 
 @dataclass(frozen=True, eq=False)
@@ -319,35 +299,6 @@ def default_mu_range(kv: float) -> tuple[float, float]:
     """Default search range ``(fastest, slowest) = (-10 Kv, -Kv/2)`` [1/s]."""
     kv = check_positive('kv', kv)
     return (-10.0 * kv, -0.5 * kv)
-
-
-def max_differential_input(taught: npt.ArrayLike) -> DifferentialInput:
-    """dr_m = max over joints and samples of |r[n] - r[n-1]| and where it occurs.
-
-    Parameters
-    ----------
-    taught : array_like, shape (N, J)
-        Taught data [rad], N >= 2.
-
-    Returns
-    -------
-    DifferentialInput
-        Ties go to the earliest sample, then the lowest joint index.
-
-    Examples
-    --------
-    >>> max_differential_input([[0.0, 0.0], [1e-3, -2e-3], [2e-3, -3e-3]])
-    DifferentialInput(value=0.002, joint=1, sample=1)
-    """
-    r = check_trajectory('taught', taught)
-    return _max_differential_input(r)
-
-
-def _max_differential_input(r: np.ndarray) -> DifferentialInput:
-    dr = np.abs(np.diff(r, axis=0))
-    flat = int(np.argmax(dr))
-    i, j = divmod(flat, r.shape[1])
-    return DifferentialInput(value=float(dr[i, j]), joint=int(j), sample=int(i) + 1)
 
 
 def _monotonic_check(pairs: list[tuple[float, float]], rtol: float = 1e-12
@@ -567,11 +518,14 @@ def _select_pole(dr_max: float, w_max: float, kv: float, period: float, p: float
 
 def select_pole_for_trajectory(taught: npt.ArrayLike, w_max: float, kv: float, period: float,
                                p: float = 1e-4, *, method: Method = 'newton',
-                               mu_range: tuple[float, float] | None = None) -> PoleSelection:
+                               mu_range: tuple[float, float] | None = None,
+                               check_finite: bool = True) -> PoleSelection:
     """:func:`select_pole` with dr_m taken from taught data (N, J) [rad].
 
-    Fills ``dr_joint`` and ``dr_sample`` (see :func:`max_differential_input`).
-    One common mu for all joints (DESIGN.md 2).
+    Fills ``dr_joint`` and ``dr_sample`` (see
+    :func:`ff_common.taught.max_differential_input`). One common mu for all
+    joints (DESIGN.md 2). ``check_finite``: see
+    :func:`ff_common.validation.check_trajectory`.
 
     Examples
     --------
@@ -580,8 +534,7 @@ def select_pole_for_trajectory(taught: npt.ArrayLike, w_max: float, kv: float, p
     >>> round(sel.mu), sel.dr_joint, sel.dr_sample
     (-165, 1, 10)
     """
-    r = check_trajectory('taught', taught)
-    di = _max_differential_input(r)
+    di = max_differential_input(taught, check_finite=check_finite)
     return _select_pole(di.value, w_max, kv, period, p, method=method, mu_range=mu_range,
                         mu0=None, dmu=1e-4, xtol=1e-9, maxiter=100,
                         dr_joint=di.joint, dr_sample=di.sample)
@@ -590,7 +543,8 @@ def select_pole_for_trajectory(taught: npt.ArrayLike, w_max: float, kv: float, p
 def select_pole_exact(taught: npt.ArrayLike, w_max: float, kv: float, kp: float,
                       period: float, *, discretization: Discretization = 'zoh',
                       mu_range: tuple[float, float] | None = None, p: float = 1e-4,
-                      xtol: float = 1e-6, maxiter: int = 100) -> PoleSelection:
+                      xtol: float = 1e-6, maxiter: int = 100,
+                      check_finite: bool = True) -> PoleSelection:
     """Fastest mu whose *simulated* unsaturated peak |w| (max over joints) <= w_max.
 
     Beyond the paper (DESIGN.md 2, "exact check"): each evaluation runs the
@@ -620,6 +574,8 @@ def select_pole_exact(taught: npt.ArrayLike, w_max: float, kv: float, kp: float,
         Absolute tolerance on mu [1/s] (default 1e-6).
     maxiter : int, optional
         Bisection cap (default 100).
+    check_finite : bool, optional
+        See :func:`ff_common.validation.check_trajectory`.
 
     Returns
     -------
@@ -633,22 +589,23 @@ def select_pole_exact(taught: npt.ArrayLike, w_max: float, kv: float, kp: float,
     InfeasibleTrajectoryError
         The simulated peak at the slowest allowed pole exceeds w_max.
     """
-    r = check_trajectory('taught', taught)
+    r = check_trajectory('taught', taught, check_finite=check_finite)
     w_max = check_positive('w_max', w_max)
     kv = check_positive('kv', kv)
     kp = check_positive('kp', kp)
     period = check_positive('period', period)
-    _check_discretization(discretization)
+    check_discretization(discretization)
     eta = decay_horizon(kv, period, p)
     lo, hi = default_mu_range(kv) if mu_range is None else check_mu_range('mu_range', mu_range)
     _check_solver_options(1.0, xtol, maxiter)
-    di = _max_differential_input(r)
+    di = max_differential_input(r, check_finite=False)
 
     evaluations: list[tuple[float, float]] = []
     peaks: dict[float, np.ndarray] = {}
 
     def g(mu: float) -> float:
-        per_joint = _simulated_peak_checked(r, mu, kv, kp, period, discretization)
+        per_joint = simulated_peak(r, mu, kv, kp, period, discretization=discretization,
+                                   check_finite=False)
         peaks[mu] = per_joint
         peak = float(np.max(per_joint))
         evaluations.append((mu, peak))

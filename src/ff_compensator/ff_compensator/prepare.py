@@ -15,14 +15,15 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from ff_common.servo_model import simulate
+from ff_common.taught import TaughtData, max_differential_input
+from ff_common.validation import check_trajectory
 from numpy.typing import NDArray
-from servo_sim.drive import simulate
 
-from .compensator import compensate
+from .compensator import compensate, simulated_peak
 from .config import CompensatorConfig
-from .pole_selection import (decay_horizon, max_differential_input, peak_control_input,
-                             select_pole_exact, select_pole_for_trajectory, simulated_peak)
-from .taught import TaughtData
+from .pole_selection import (decay_horizon, peak_control_input, select_pole_exact,
+                             select_pole_for_trajectory)
 
 __all__ = ['Prepared', 'prepare', 'summary_rows', 'format_summary']
 
@@ -89,18 +90,21 @@ class Prepared:
         return bool(np.all(self.simulated_peak <= self.config.w_max))
 
 
-def _uncompensated_peak(taught: TaughtData, cfg: CompensatorConfig) -> NDArray[np.float64]:
-    _, _, w = simulate(taught.positions, cfg.kp, cfg.kv, cfg.period)
+def _uncompensated_peak(r: NDArray[np.float64], cfg: CompensatorConfig) -> NDArray[np.float64]:
+    _, _, w = simulate(r, cfg.kp, cfg.kv, cfg.period, check_finite=False)
     return np.max(np.abs(w), axis=0)
 
 
 def prepare(taught: TaughtData, cfg: CompensatorConfig) -> Prepared:
     """Select mu for ``taught`` under ``cfg`` and compute the command stream.
 
+    The taught array is checked once, here; every core function it calls
+    trusts it (``check_finite=False``).
+
     Parameters
     ----------
     taught : TaughtData
-        Validated taught data (see :func:`ff_compensator.taught.from_joint_trajectory`).
+        Taught data (see :func:`ff_common.taught.from_joint_trajectory`).
     cfg : CompensatorConfig
         A validated configuration; ``cfg.period`` must equal ``taught.period``.
 
@@ -118,35 +122,37 @@ def prepare(taught: TaughtData, cfg: CompensatorConfig) -> Prepared:
         msg = f'taught data period {taught.period!r} s differs from period {cfg.period!r} s'
         raise ValueError(msg)
     t0 = time.perf_counter()
-    r = taught.positions
+    r = check_trajectory('taught.positions', taught.positions)
     eta = decay_horizon(cfg.kv, cfg.period, cfg.p)
-    dr = max_differential_input(r)
+    dr = max_differential_input(r, check_finite=False)
     kwargs = {} if cfg.mu_range is None else {'mu_range': cfg.mu_range}
     iterations, converged, note = 0, True, ''
     if cfg.selection == 'none' and cfg.pole == 0.0:
         mu, source, predicted = None, 'none', None
         u = np.array(r, dtype=float, copy=True)
-        sim = _uncompensated_peak(taught, cfg)
+        sim = _uncompensated_peak(r, cfg)
     else:
         if cfg.pole != 0.0:
             mu, source = float(cfg.pole), 'fixed'
             sim = simulated_peak(r, mu, cfg.kv, cfg.kp, cfg.period,
-                                 discretization=cfg.discretization)
+                                 discretization=cfg.discretization, check_finite=False)
         elif cfg.selection == 'exact':
             res = select_pole_exact(r, cfg.w_max, cfg.kv, cfg.kp, cfg.period,
-                                    discretization=cfg.discretization, **kwargs)
+                                    discretization=cfg.discretization, check_finite=False,
+                                    **kwargs)
             mu, source = float(res.mu), 'exact'
             sim = np.asarray(res.simulated_peak, dtype=float)
             iterations, converged, note = res.iterations, res.converged, res.note
         else:
             res = select_pole_for_trajectory(r, cfg.w_max, cfg.kv, cfg.period, cfg.p,
-                                             method='newton', **kwargs)
+                                             method='newton', check_finite=False, **kwargs)
             mu, source = float(res.mu), 'paper'
             iterations, converged, note = res.iterations, res.converged, res.note
             sim = simulated_peak(r, mu, cfg.kv, cfg.kp, cfg.period,
-                                 discretization=cfg.discretization)
+                                 discretization=cfg.discretization, check_finite=False)
         predicted = float(peak_control_input(mu, dr.value, cfg.kv, cfg.period, eta))
-        u = compensate(r, mu, cfg.kv, cfg.kp, cfg.period, discretization=cfg.discretization)
+        u = compensate(r, mu, cfg.kv, cfg.kp, cfg.period, discretization=cfg.discretization,
+                       check_finite=False)
     return Prepared(taught=taught, config=cfg, mu=mu, source=source, eta=eta,
                     dr_max=float(dr.value), dr_joint=int(dr.joint), dr_sample=int(dr.sample),
                     predicted_peak=predicted, simulated_peak=np.asarray(sim, dtype=float),

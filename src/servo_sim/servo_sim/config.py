@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal, get_args
 
-from .validation import check_positive
+from ff_common.validation import check_positive
 
 __all__ = ['Mode', 'ServoConfig', 'ServoConfigError', 'validate']
 

@@ -34,9 +34,9 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from .config import ServoConfig, ServoConfigError, validate
-from .deadline import DeadlineStreamer
+from ff_common.deadline import DeadlineStreamer
 from .drive import Drive
-from .ros_params import (changed_values, declare_config, diagnostic_array, ns_from_stamp,
+from ff_common.ros import (changed_values, declare_config, diagnostic_array, ns_from_stamp,
                          read_config_values, spin_node, stamp_from_ns)
 
 __all__ = ['ServoSimNode', 'main']

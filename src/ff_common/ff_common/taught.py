@@ -1,4 +1,11 @@
-"""Taught data at the node boundary: validate a JointTrajectory and put it on the T grid.
+"""Taught data: the one representation of r[n] that every package of the pipeline shares.
+
+* :class:`TaughtData` -- joint positions r[n] on the T grid, with their joint
+  names; the planner produces it, the compensator consumes it, the report
+  rebuilds it from a bag.
+* :func:`max_differential_input` -- dr_m of eq. (22) and where it occurs.
+* :func:`from_joint_trajectory` -- the node boundary: validate a
+  JointTrajectory and put it on the T grid.
 
 Works on any object shaped like ``trajectory_msgs/msg/JointTrajectory``
 (rclpy messages, rosbags-deserialized messages, test doubles); it imports no
@@ -14,9 +21,13 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
+import numpy.typing as npt
 from numpy.typing import NDArray
 
-__all__ = ['TaughtData', 'TrajectoryError', 'from_joint_trajectory', 'GRID_TOLERANCE']
+from ff_common.validation import check_trajectory
+
+__all__ = ['TaughtData', 'TrajectoryError', 'DifferentialInput', 'max_differential_input',
+           'from_joint_trajectory', 'GRID_TOLERANCE']
 
 #: A point whose time_from_start is within this many seconds of n*T counts as
 #: on the grid; a trajectory entirely on the grid is taken as it is.
@@ -60,6 +71,52 @@ class TaughtData:
     def duration(self) -> float:
         """(N - 1) T in s."""
         return (self.n_samples - 1) * self.period
+
+    @property
+    def times(self) -> NDArray[np.float64]:
+        """Due time of each sample, ``t_start + n T`` in s, shape (N,)."""
+        return self.t_start + self.period * np.arange(self.n_samples)
+
+
+@dataclass(frozen=True)
+class DifferentialInput:
+    """Largest differential input |r[n] - r[n-1]| of a trajectory.
+
+    ``value`` [rad], ``joint`` (column index), ``sample`` n >= 1 (the step from
+    sample n-1 to sample n, i.e. at t = nT).
+    """
+
+    value: float
+    joint: int
+    sample: int
+
+
+def max_differential_input(taught: npt.ArrayLike, *,
+                           check_finite: bool = True) -> DifferentialInput:
+    """dr_m = max over joints and samples of |r[n] - r[n-1]| and where it occurs.
+
+    Parameters
+    ----------
+    taught : array_like, shape (N, J)
+        Taught data [rad], N >= 2.
+    check_finite : bool, optional
+        See :func:`ff_common.validation.check_trajectory`.
+
+    Returns
+    -------
+    DifferentialInput
+        Ties go to the earliest sample, then the lowest joint index.
+
+    Examples
+    --------
+    >>> max_differential_input([[0.0, 0.0], [1e-3, -2e-3], [2e-3, -3e-3]])
+    DifferentialInput(value=0.002, joint=1, sample=1)
+    """
+    r = check_trajectory('taught', taught, check_finite=check_finite)
+    dr = np.abs(np.diff(r, axis=0))
+    flat = int(np.argmax(dr))
+    i, j = divmod(flat, r.shape[1])
+    return DifferentialInput(value=float(dr[i, j]), joint=int(j), sample=int(i) + 1)
 
 
 def _duration_s(d: Any) -> float:

@@ -1,7 +1,7 @@
 """Argument and array validation shared by the numerical cores.
 
-One copy of the checks used by :mod:`servo_sim.drive` and by the
-``ff_compensator`` core (which depends on ``servo_sim``).  Every check raises
+One copy of the checks used by every core of the pipeline (the servo model,
+the compensator, the simulator's drive, the taught data).  Every check raises
 :class:`ValueError` with a message that names the argument and repeats the
 offending value, e.g. ``"kv must be a finite number > 0, got -1.0"``.  The
 message is always built first and then raised.
@@ -10,6 +10,11 @@ Trajectories are float arrays of shape ``(N, J)``: N samples (rows) at a
 fixed period, J joints (columns).  A 1-D array is *rejected* (it is ambiguous
 whether it is N samples of one joint or one sample of N joints); reshape it
 with ``r.reshape(-1, 1)`` for a single joint.
+
+Validate once at the boundary: a function that has checked a trajectory
+passes it on with ``check_finite=False`` (the convention of
+``scipy.linalg``), which skips the O(N J) finiteness scan and keeps the
+O(1) shape checks.
 """
 
 from __future__ import annotations
@@ -137,7 +142,8 @@ def _check_finite(name: str, arr: np.ndarray) -> None:
         raise ValueError(message)
 
 
-def check_trajectory(name: str, value: npt.ArrayLike, *, min_samples: int = 2) -> np.ndarray:
+def check_trajectory(name: str, value: npt.ArrayLike, *, min_samples: int = 2,
+                     check_finite: bool = True) -> np.ndarray:
     """Return ``value`` as a finite float array of shape (N, J), N >= min_samples.
 
     Parameters
@@ -148,6 +154,9 @@ def check_trajectory(name: str, value: npt.ArrayLike, *, min_samples: int = 2) -
         Samples in rows, joints in columns.  1-D input is rejected.
     min_samples : int, optional
         Smallest accepted N (default 2: a differential input needs two samples).
+    check_finite : bool, optional
+        Scan for NaN/inf (default True). Pass False only for an array that a
+        caller has already checked (see the module docstring).
 
     Returns
     -------
@@ -173,7 +182,8 @@ def check_trajectory(name: str, value: npt.ArrayLike, *, min_samples: int = 2) -
         message = (f'{name} must have at least {min_samples} samples (rows), '
                    f'got shape {arr.shape}')
         raise ValueError(message)
-    _check_finite(name, arr)
+    if check_finite:
+        _check_finite(name, arr)
     return arr
 
 

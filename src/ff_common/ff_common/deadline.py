@@ -9,8 +9,9 @@ order, and the schedule resumes on the original grid (no drift).
 
 The module is ROS-free; a node hands it a ``publish(n, due_ns)`` callable.
 The compensator streams its precomputed commands with it, and the servo
-simulator's wall-clock mode runs the drive's own 2 ms clock on it. It lives
-in servo_sim, the package every other one already depends on.
+simulator's wall-clock mode runs the drive's own 2 ms clock on it.
+:func:`sleep_until` is the one absolute-deadline sleep of the pipeline: the
+streamer and the bag replay both use it.
 """
 
 from __future__ import annotations
@@ -22,7 +23,43 @@ from typing import Callable
 
 import numpy as np
 
-__all__ = ['StreamStats', 'DeadlineStreamer']
+__all__ = ['StreamStats', 'DeadlineStreamer', 'sleep_until']
+
+#: Longest single wait [ns]: a stop request is honoured within this time.
+_SLICE_NS = 50_000_000
+
+
+def sleep_until(deadline_ns: int, stop: threading.Event) -> bool:
+    """Sleep until the absolute ``time.monotonic_ns()`` deadline, or until ``stop`` is set.
+
+    Parameters
+    ----------
+    deadline_ns : int
+        Absolute deadline on the monotonic clock [ns]. A deadline in the past
+        returns at once (the caller is late; it never sleeps to catch up).
+    stop : threading.Event
+        Ends the wait early; it is checked at least every 50 ms.
+
+    Returns
+    -------
+    bool
+        True when the deadline was reached, False when ``stop`` was set.
+
+    Examples
+    --------
+    >>> import time, threading
+    >>> sleep_until(time.monotonic_ns() - 1, threading.Event())
+    True
+    >>> stop = threading.Event(); stop.set()
+    >>> sleep_until(time.monotonic_ns() + 10**9, stop)
+    False
+    """
+    while not stop.is_set():
+        remaining = deadline_ns - time.monotonic_ns()
+        if remaining <= 0:
+            return True
+        stop.wait(min(remaining, _SLICE_NS) * 1e-9)
+    return False
 
 
 @dataclass
@@ -159,13 +196,7 @@ class DeadlineStreamer:
         try:
             for n in range(stats.total):
                 due = t0_mono + n * self._period_ns
-                while not self._stop.is_set():
-                    remaining = due - time.monotonic_ns()
-                    if remaining <= 0:
-                        break
-                    # Sleep in slices so stop() is honoured within a few ms.
-                    self._stop.wait(min(remaining, 50_000_000) * 1e-9)
-                if self._stop.is_set():
+                if not sleep_until(due, self._stop):
                     break
                 lateness = max(time.monotonic_ns() - due, 0) * 1e-9
                 self._publish(n, self.t0_stamp_ns + n * self._period_ns)

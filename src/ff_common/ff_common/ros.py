@@ -1,10 +1,10 @@
 """ROS wiring shared by the pipeline's nodes: parameters from a config dataclass,
 stamps, diagnostics, and main().
 
-One helper for every node of the pipeline (servo_sim is the package the others
-build on): each parameter's default and type come from the dataclass field,
-its description and read-only flag from a spec dict, so the declaration block,
-the dataclass and the README table cannot drift apart.
+The only module of ``ff_common`` that imports rclpy. One helper for every node
+of the pipeline: each parameter's default and type come from the dataclass
+field, its description and read-only flag from a spec dict, so the declaration
+block, the dataclass and the README table cannot drift apart.
 
 Floating-point parameters accept integers too (``-p kv:=150`` is what people
 type); they are converted to float when read. A value of the wrong kind

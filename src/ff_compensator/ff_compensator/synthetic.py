@@ -1,4 +1,4 @@
-"""Synthetic taught data for tests, docs and benchmarks (private).
+"""Synthetic taught data for tests, docs and benchmarks.
 
 Not the paper's trajectory (that comes from ``trajectory_planner``): a
 rest-to-rest triangular velocity profile per joint, accelerating at the

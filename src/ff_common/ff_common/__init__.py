@@ -1,0 +1,14 @@
+"""Shared core of the feedforward servo pipeline; depends on no other package of ours.
+
+Pure modules (numpy/scipy, no rclpy):
+
+* :mod:`ff_common.validation` -- argument and array checks that name the field and value;
+* :mod:`ff_common.deadline` -- the 2 ms deadline loop and :func:`~ff_common.deadline.sleep_until`;
+* :mod:`ff_common.servo_model` -- the servo loop model (discretization, step kernel,
+  :func:`~ff_common.servo_model.simulate`) the compensator's exact check needs;
+* :mod:`ff_common.taught` -- :class:`~ff_common.taught.TaughtData`, dr_m, and
+  JointTrajectory validation.
+
+:mod:`ff_common.ros` is the one module that imports rclpy: parameters from a
+config dataclass, stamps, diagnostics and every node's ``main`` body.
+"""

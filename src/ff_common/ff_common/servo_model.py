@@ -1,0 +1,287 @@
+"""Servo loop model of one robot cell (DESIGN.md section 2), per joint: the pure numerics.
+
+Model (the paper's experimental architecture, section IV-A):
+
+* position loop, evaluated every period T from the latest command u[n] and the
+  measured position y(nT)::
+
+      w[n] = clip(Kp * (u[n] - y(nT)), -w_m, +w_m)     held over [nT, (n+1)T)
+
+* velocity loop and motor in continuous time, integrated exactly over each
+  period (zero-order-hold equivalent, closed form of the matrix exponential)::
+
+      y'' = Kv * (w - y')
+
+* initial state at rest on the first command: y(0) = u[0] (or the drive's
+  ``initial_position``), y'(0) = 0.
+
+Without saturation and without sampling this is the paper's G(s) of eq. (1),
+``Kp Kv / (s^2 + Kv s + Kp Kv)``; the sampled position loop makes it differ
+slightly (see ``docs/models.md``).
+
+:func:`simulate` (a whole trajectory, used by the compensator's exact check
+and the report) and ``servo_sim.drive.Drive`` (one step per received command,
+for the simulator node) use the same discretization (:func:`discretize_drive`)
+and the same step kernel (:func:`step_kernel`), so a lockstep run of the
+simulator reproduces :func:`simulate` bit for bit. This module lives in
+``ff_common`` so that the compensator needs no simulator package.
+
+Units: positions rad, velocities and control input rad/s, gains 1/s, period s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from scipy import signal
+
+from ff_common.validation import (
+    check_optional_positive,
+    check_positive,
+    check_trajectory,
+    check_vector,
+)
+
+__all__ = [
+    'SATURATION_RTOL',
+    'DriveDiscretization',
+    'ClosedLoopTF',
+    'discretize_drive',
+    'closed_loop_tf',
+    'step_kernel',
+    'simulate',
+]
+
+#: A sample counts as saturated when the unclipped |Kp (u - y)| reaches
+#: ``w_max * (1 - SATURATION_RTOL)``; the same threshold is used by
+#: ``ff_compensator.evaluation.saturated_samples`` on the (clipped) output w,
+#: so that samples clipped to exactly w_max, or landing on it within rounding,
+#: are counted by both.
+SATURATION_RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class DriveDiscretization:
+    """Exact ZOH discretization of ``y'' = Kv (w - y')`` over one period T.
+
+    With state x = (y, y') and w held constant over the period::
+
+        y[n+1]  = y[n] + a12 * y'[n] + b1 * w[n]
+        y'[n+1] =        a22 * y'[n] + b2 * w[n]
+
+    where ``a22 = exp(-Kv T)``, ``a12 = b2 / Kv``, ``b2 = 1 - exp(-Kv T)``,
+    ``b1 = T - (1 - exp(-Kv T)) / Kv`` (computed with ``expm1``, and by its
+    series for Kv T < 0.1 where the difference cancels).
+    These are the entries of ``expm([[A, B], [0, 0]] T)`` for
+    ``A = [[0, 1], [0, -Kv]]``, ``B = [0, Kv]``.
+    """
+
+    a12: float
+    a22: float
+    b1: float
+    b2: float
+
+    def matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """Return ``(Ad, Bd)`` as arrays of shape (2, 2) and (2,)."""
+        ad = np.array([[1.0, self.a12], [0.0, self.a22]])
+        bd = np.array([self.b1, self.b2])
+        return ad, bd
+
+
+def discretize_drive(kv: float, period: float) -> DriveDiscretization:
+    """Exact zero-order-hold discretization of the velocity loop and motor.
+
+    Parameters
+    ----------
+    kv : float
+        Velocity-loop gain Kv [1/s], > 0.
+    period : float
+        Sampling period T [s], > 0.
+
+    Returns
+    -------
+    DriveDiscretization
+
+    Examples
+    --------
+    >>> d = discretize_drive(150.0, 0.002)
+    >>> round(d.a22, 12) == round(math.exp(-0.3), 12)
+    True
+    """
+    kv = check_positive('kv', kv)
+    period = check_positive('period', period)
+    x = kv * period
+    one_minus_a = -math.expm1(-x)          # 1 - exp(-Kv T), no cancellation
+    if x < 0.1:
+        # x - (1 - e^-x) = sum_{k>=2} (-x)^k / k!, Horner; truncation < x^15/15! * 2
+        acc = 0.0
+        for k in range(15, 1, -1):
+            acc = 1.0 / math.factorial(k) - x * acc
+        b1 = x * x * acc / kv
+    else:
+        b1 = (x + math.expm1(-x)) / kv     # T - (1 - exp(-Kv T)) / Kv
+    return DriveDiscretization(
+        a12=one_minus_a / kv,
+        a22=math.exp(-x),
+        b1=b1,
+        b2=one_minus_a,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoopTF:
+    """Unsaturated sampled closed loop, command u -> (y, y', w), in z^-1.
+
+    ``y = num_y/den u``, ``y' = num_v/den u``, ``w = num_w/den u`` for signals in
+    deviation variables (zero initial state).  ``num_y`` and ``num_v`` start
+    with 0: y[n] depends on u up to n-1 only; ``num_w = Kp (den - num_y)``.
+    """
+
+    num_y: np.ndarray
+    num_v: np.ndarray
+    num_w: np.ndarray
+    den: np.ndarray
+
+
+def closed_loop_tf(kp: float, kv: float, period: float) -> ClosedLoopTF:
+    """Transfer functions of the sampled, unsaturated servo loop.
+
+    Built from :func:`discretize_drive`: with ``M = Ad - Kp Bd [1 0]`` and
+    ``g = Kp Bd``, ``den = z^2 - tr(M) z + det(M)``.
+
+    Parameters
+    ----------
+    kp, kv : float
+        Position and velocity gains [1/s], > 0.
+    period : float
+        Sampling period T [s], > 0.
+
+    Returns
+    -------
+    ClosedLoopTF
+    """
+    kp = check_positive('kp', kp)
+    d = discretize_drive(kv, period)
+    g1, g2 = kp * d.b1, kp * d.b2
+    m11, m12, m21, m22 = 1.0 - g1, d.a12, -g2, d.a22
+    den = np.array([1.0, -(m11 + m22), m11 * m22 - m12 * m21])
+    num_y = np.array([0.0, g1, m12 * g2 - m22 * g1])
+    num_v = np.array([0.0, g2, m21 * g1 - m11 * g2])
+    return ClosedLoopTF(num_y=num_y, num_v=num_v, num_w=kp * (den - num_y), den=den)
+
+
+def step_kernel(y: np.ndarray, v: np.ndarray, u: np.ndarray, kp: float,
+                 w_max: float | None, d: DriveDiscretization
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One period of the drive for all joints: the single shared implementation.
+
+    Trusts its arguments (the callers validate them once).
+
+    Parameters
+    ----------
+    y, v : ndarray, shape (J,)
+        Position y(nT) [rad] and velocity y'(nT) [rad/s].
+    u : ndarray, shape (J,)
+        Command u[n] [rad].
+    kp : float
+        Position gain [1/s].
+    w_max : float or None
+        Control-input limit [rad/s]; None: no saturation.
+    d : DriveDiscretization
+        From :func:`discretize_drive`.
+
+    Returns
+    -------
+    y_next, v_next : ndarray, shape (J,)
+        State at (n+1)T.
+    w : ndarray, shape (J,)
+        Control input [rad/s] held over [nT, (n+1)T), clipped to w_max.
+    saturated : ndarray of bool, shape (J,)
+        Whether the unclipped |w| reached w_max (see :data:`SATURATION_RTOL`).
+    """
+    w = kp * (u - y)
+    if w_max is None:
+        saturated = np.zeros(w.shape, dtype=bool)
+    else:
+        saturated = np.abs(w) >= w_max * (1.0 - SATURATION_RTOL)
+        np.clip(w, -w_max, w_max, out=w)
+    y_next = y + d.a12 * v + d.b1 * w
+    v_next = d.a22 * v + d.b2 * w
+    return y_next, v_next, w, saturated
+
+
+def _simulate_sequential(u: np.ndarray, kp: float, w_max: float | None,
+                         d: DriveDiscretization, y0: np.ndarray, v0: np.ndarray
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    n_samples = u.shape[0]
+    y = np.empty_like(u)
+    v = np.empty_like(u)
+    w = np.empty_like(u)
+    sat = np.empty(u.shape, dtype=bool)
+    yn, vn = y0, v0
+    for n in range(n_samples):
+        y[n] = yn
+        v[n] = vn
+        yn, vn, w[n], sat[n] = step_kernel(yn, vn, u[n], kp, w_max, d)
+    return y, v, w, sat
+
+
+def simulate(commands: npt.ArrayLike, kp: float, kv: float, period: float,
+             w_max: float | None = None, *, check_finite: bool = True
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Simulate the drive over a whole command trajectory.
+
+    Parameters
+    ----------
+    commands : array_like, shape (N, J)
+        Commanded positions u[n] [rad], one row per period, N >= 2.
+    kp, kv : float
+        Position and velocity gains [1/s], > 0 (DESIGN.md defaults
+        Kv = 150, Kp = Kv/4 = 37.5).
+    period : float
+        Sampling period T [s], > 0 (default scenario 0.002).
+    w_max : float or None, optional
+        Control-input limit w_m [rad/s], > 0; ``None`` (default) disables
+        saturation.
+    check_finite : bool, optional
+        See :func:`ff_common.validation.check_trajectory`.
+
+    Returns
+    -------
+    y, y_dot : ndarray, shape (N, J)
+        Position [rad] and velocity [rad/s] at t = nT, before w[n] is applied.
+    w : ndarray, shape (N, J)
+        Control input [rad/s] applied over [nT, (n+1)T).
+
+    Notes
+    -----
+    Initial state at rest on ``commands[0]``.  With ``w_max=None`` the
+    unsaturated loop is linear and is evaluated with whole-array filters
+    (:func:`closed_loop_tf`, deviation variables); it equals the sequential
+    step to rounding (tested to 1e-12).  With saturation the recursion is
+    sequential in time and vectorized across joints.
+
+    Examples
+    --------
+    >>> u = np.zeros((3, 2)); u[1:] = 1e-3
+    >>> y, y_dot, w = simulate(u, 37.5, 150.0, 0.002)
+    >>> float(w[1, 0])
+    0.0375
+    """
+    u = check_trajectory('commands', commands, check_finite=check_finite)
+    kp = check_positive('kp', kp)
+    d = discretize_drive(kv, period)
+    w_max = check_optional_positive('w_max', w_max)
+    if w_max is None:
+        tf = closed_loop_tf(kp, kv, period)
+        du = u - u[0]
+        y = u[0] + signal.lfilter(tf.num_y, tf.den, du, axis=0)
+        y_dot = signal.lfilter(tf.num_v, tf.den, du, axis=0)
+        w = kp * (u - y)
+        return y, y_dot, w
+    y0 = u[0].copy()
+    y, y_dot, w, _ = _simulate_sequential(u, kp, w_max, d, y0, np.zeros_like(y0))
+    return y, y_dot, w
