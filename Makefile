@@ -11,7 +11,10 @@ RUN := tools/with_env
 PKG_SOURCES := $(shell find src -type f \( -name '*.py' -o -name '*.xml' -o -name '*.cfg' -o -name '*.yaml' -o -path '*/resource/*' \) -not -path '*/__pycache__/*' 2>/dev/null)
 PYTEST_ARGS ?=
 
-.PHONY: all setup build demo test bench table1 reference clean distclean
+PACKAGES := ff_common ff_compensator servo_sim trajectory_planner ff_bringup
+LINT_PATHS := src tests bench docs tools
+
+.PHONY: all setup build lint demo test bench table1 reference clean distclean
 
 all: demo
 
@@ -38,7 +41,14 @@ $(WS)/install/.build.stamp: $(VENV)/.requirements.stamp $(PKG_SOURCES)
 demo: build
 	$(RUN) ros2 run ff_bringup demo
 
-test: build
+# ruff (style and bug patterns), mypy (strict for ff_common and the numerical cores, see
+# pyproject.toml) and the function-length limit; `make test` runs it first.
+lint: setup
+	$(VENV)/bin/ruff check $(LINT_PATHS)
+	MYPYPATH=$$(printf 'src/%s:' $(PACKAGES)) $(VENV)/bin/mypy $(addprefix -p ,$(PACKAGES))
+	$(VENV)/bin/python tools/check_function_length.py src
+
+test: lint build
 	$(RUN) python -m pytest $(PYTEST_ARGS)
 
 bench: build
