@@ -26,6 +26,7 @@ import platform
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -34,14 +35,14 @@ ROOT = Path(__file__).resolve().parents[1]
 for pkg in ('ff_common', 'servo_sim', 'ff_compensator'):
     sys.path.insert(0, str(ROOT / 'src' / pkg))
 
-from ff_compensator.compensator import compensate, compensator_tf, simulated_peak  # noqa: E402
-from ff_compensator.pole_selection import select_pole  # noqa: E402
-from ff_common.servo_model import discretize_drive, simulate, step_kernel  # noqa: E402
+from ff_compensator.compensator import compensate, compensator_tf, simulated_peak
+from ff_compensator.pole_selection import select_pole
+from ff_common.servo_model import discretize_drive, simulate, step_kernel
 
 KV, KP, T, W_M, MU, MU_FAST = 150.0, 37.5, 0.002, 0.7, -165.0, -1500.0
 
 
-def best_of(fn, repeat: int) -> float:
+def best_of(fn: Callable[[], object], repeat: int) -> float:
     times = []
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -142,11 +143,11 @@ def main(argv: list[str] | None = None) -> int:
          f'mu={sel.mu:.4f}, {sel.iterations} iterations'),
         ('select_pole bisection [us/call]', f'{sp["bisection"] * 1e6:8.1f}', ''),
         (f'compensate {n}x{j} [s]', f'{t_comp:10.4f}', f'best of {args.repeat}'),
-        ('  python loop [s]', f'{t_comp_loop:10.3f}', f'speedup {t_comp_loop / t_comp:.0f}x,'
-         f' max|diff|={diff_comp:.1e}{scaled}'),
+        ('  python loop [s]', f'{t_comp_loop:10.3f}',
+         f'speedup {t_comp_loop / t_comp:.0f}x, max|diff|={diff_comp:.1e}{scaled}'),
         (f'simulated_peak {n}x{j} [s]', f'{t_exact:10.4f}', f'best of {args.repeat}'),
-        ('  python loop [s]', f'{t_exact_loop:10.3f}', f'speedup {t_exact_loop / t_exact:.0f}x,'
-         f' max|diff|={diff_exact:.1e}{scaled}'),
+        ('  python loop [s]', f'{t_exact_loop:10.3f}',
+         f'speedup {t_exact_loop / t_exact:.0f}x, max|diff|={diff_exact:.1e}{scaled}'),
         (f'simulate w_max={W_M} {n}x{j} [s]', f'{t_sim:10.3f}',
          f'sequential, u at mu={MU_FAST}: {sat} saturated samples, {t_sim / n * 1e6:.2f} us/step'),
         (f'simulate w_max=None {n}x{j} [s]', f'{t_sim_free:10.4f}', 'lfilter fast path'),

@@ -67,6 +67,7 @@ The ROS domain is ``ROS_DOMAIN_ID`` from the environment, or a random one in
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import os
@@ -102,7 +103,7 @@ def percentiles(values: list[float]) -> dict[str, float]:
     """p50/p90/p99/p99.9/max of ``values`` (seconds in, milliseconds out)."""
     import numpy as np
     if not values:
-        return {k: math.nan for k in ('p50', 'p90', 'p99', 'p99.9', 'max')}
+        return dict.fromkeys(('p50', 'p90', 'p99', 'p99.9', 'max'), math.nan)
     arr = np.asarray(values) * 1e3
     out = {f'p{q:g}': float(np.percentile(arr, q)) for q in QUANTILES}
     out['max'] = float(arr.max())
@@ -146,7 +147,7 @@ def _wait_acked(pub, timeout: float = 10.0) -> bool:
     from rclpy.duration import Duration
     try:
         return bool(pub.wait_for_all_acked(Duration(seconds=timeout)))
-    except Exception:  # noqa: BLE001 - not every RMW implements it; fall back to a grace period
+    except Exception:  # not every RMW implements it; fall back to a grace period
         time.sleep(1.0)
         return False
 
@@ -255,7 +256,9 @@ def child_deadline(samples: int) -> int:
         'lateness_ms': percentiles(stats.lateness),
         'wakeups': len(wakeups), 'wakeup_late': sum(x > stats.late_threshold for x in wakeups),
         'wakeup_lateness_ms': percentiles(wakeups),
-        'publish_call_ms': percentiles([(e - b) * 1e-9 for b, e in zip(starts, ends)]),
+        # ends is one short when a publish raised (reported as 'error')
+        'publish_call_ms': percentiles([(e - b) * 1e-9
+                                        for b, e in zip(starts, ends, strict=False)]),
         'cpu_s': cpu.get('c1', math.nan) - cpu.get('c0', math.nan), 'wall_s': wall,
         'acked': acked, 'error': repr(streamer.error) if streamer.error else None,
         'cpu_total_s': cpu_seconds(),
@@ -311,7 +314,7 @@ def child_timer(samples: int) -> int:
     acked = _wait_acked(pub)
     t0 = state['t0_mono']
     lateness = [max(c - (t0 + n * PERIOD_NS), 0) * 1e-9 for n, c in enumerate(calls)]
-    period_err = [(b - a - PERIOD_NS) * 1e-9 for a, b in zip(calls, calls[1:])]
+    period_err = [(b - a - PERIOD_NS) * 1e-9 for a, b in itertools.pairwise(calls)]
     ticks = (calls[-1] - t0) // PERIOD_NS + 1 if calls else 0
     result = {
         'published': len(calls),
@@ -360,7 +363,7 @@ def run_ros_case(kind: str, samples: int, env: dict) -> dict:
     """Run one publisher child (``deadline`` or ``timer``) against a subscriber child."""
     me = [sys.executable, str(Path(__file__).resolve())]
     timeout = samples * PERIOD * 10 + 90
-    sub = subprocess.Popen(me + ['--child', 'sub'], env=env, stdin=subprocess.PIPE,
+    sub = subprocess.Popen([*me, '--child', 'sub'], env=env, stdin=subprocess.PIPE,
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     pub = None
     try:
@@ -368,7 +371,7 @@ def run_ros_case(kind: str, samples: int, env: dict) -> dict:
         if line.strip() != 'READY':
             raise RuntimeError(f'subscriber did not start: {line!r} {sub.stderr.read()[-2000:]}')
         ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        pub = subprocess.Popen(me + ['--child', kind, '--samples', str(samples)], env=env,
+        pub = subprocess.Popen([*me, '--child', kind, '--samples', str(samples)], env=env,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         out, err = pub.communicate(timeout=timeout)
         ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -379,7 +382,8 @@ def run_ros_case(kind: str, samples: int, env: dict) -> dict:
         sub_out, sub_err = sub.communicate(input='', timeout=30)
         sub_res = _result_of(sub_out)
         if sub_res is None:
-            raise RuntimeError(f'subscriber gave no result (rc {sub.returncode}): {sub_err[-2000:]}')
+            raise RuntimeError(f'subscriber gave no result (rc {sub.returncode}): '
+                               f'{sub_err[-2000:]}')
         res['received'] = sub_res['received']
         res['receive_delay_ms'] = sub_res['receive_delay_ms']
         res['cpu_pct'] = 100.0 * res['cpu_s'] / res['wall_s'] if res['wall_s'] > 0 else math.nan
@@ -422,7 +426,8 @@ def parse_cyclictest(text: str) -> dict:
                      r'\s+(\d+)', line)
         if m:
             info[m.group(1)] = int(m.group(2))
-        m = re.search(r'C:\s*(\d+)\s+Min:\s*(\d+)\s+Act:\s*(\d+)\s+Avg:\s*(\d+)\s+Max:\s*(\d+)', line)
+        m = re.search(r'C:\s*(\d+)\s+Min:\s*(\d+)\s+Act:\s*(\d+)\s+Avg:\s*(\d+)'
+                      r'\s+Max:\s*(\d+)', line)
         if m:  # summary line of a run without -h
             info.update({'Total': int(m.group(1)), 'Min Latencies': int(m.group(2)),
                          'Avg Latencies': int(m.group(4)), 'Max Latencies': int(m.group(5))})
@@ -516,7 +521,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f'  running {name} ...', flush=True)
         try:
             results[name] = fn()
-        except Exception as exc:  # noqa: BLE001 - report and go on with the other methods
+        except Exception as exc:  # report and go on with the other methods
             results[name] = {'skipped': f'failed: {exc}'}
         if 'skipped' in results[name]:
             print(f'  {name}: {results[name]["skipped"]}', flush=True)
@@ -536,9 +541,10 @@ def main(argv: list[str] | None = None) -> int:
             delivered = f'{r["received"]}/{n}'
         else:
             delivered = 'n/a'
-        print(f'{name:<18} | {_fmt(lat["p50"]):>7} | {_fmt(lat["p90"]):>7} | {_fmt(lat["p99"]):>7} | '
-              f'{_fmt(lat["p99.9"]):>7} | {_fmt(lat["max"], ".2f"):>8} | '
-              f'{_fmt(r.get("late"), "d"):>8} | {delivered:>11} | {_fmt(r.get("cpu_pct"), ".1f"):>6}')
+        print(f'{name:<18} | {_fmt(lat["p50"]):>7} | {_fmt(lat["p90"]):>7} | '
+              f'{_fmt(lat["p99"]):>7} | {_fmt(lat["p99.9"]):>7} | {_fmt(lat["max"], ".2f"):>8} | '
+              f'{_fmt(r.get("late"), "d"):>8} | {delivered:>11} | '
+              f'{_fmt(r.get("cpu_pct"), ".1f"):>6}')
         if 'wakeup_lateness_ms' in r:
             w = r['wakeup_lateness_ms']
             print(f'{"  wakeups only":<18} | {_fmt(w["p50"]):>7} | {_fmt(w["p90"]):>7} | '
@@ -594,7 +600,8 @@ def main(argv: list[str] | None = None) -> int:
         if keys:
             print(f'  {label:<27}: ' + ', '.join(
                 f'{k[len(prefix):]} x{_fmt(ratios[k], ".3g")}' for k in keys))
-    print(f'(total {time.monotonic() - t_start:.1f} s; one noisy VM: compare ratios, not absolutes)')
+    print(f'(total {time.monotonic() - t_start:.1f} s; '
+          'one noisy VM: compare ratios, not absolutes)')
 
     record = {'bench': 'stream', 'period_s': PERIOD, 'samples': n, 'qos_depth': QOS_DEPTH,
               'cpus': os.cpu_count(), 'python': platform.python_version(),

@@ -22,13 +22,13 @@ ROOT = Path(__file__).resolve().parents[1]
 for pkg in ('ff_common', 'servo_sim', 'ff_compensator'):
     sys.path.insert(0, str(ROOT / 'src' / pkg))
 
-from ff_compensator.synthetic import triangular_profile  # noqa: E402
-from ff_compensator.compensator import compensate, simulated_peak  # noqa: E402
-from ff_compensator.evaluation import saturated_samples, tracking_error  # noqa: E402
-from ff_compensator.pole_selection import (  # noqa: E402
+from ff_compensator.synthetic import triangular_profile
+from ff_compensator.compensator import compensate, simulated_peak
+from ff_compensator.evaluation import saturated_samples, tracking_error
+from ff_compensator.pole_selection import (
     decay_horizon, peak_control_input, select_pole, select_pole_exact)
-from ff_common.servo_model import closed_loop_tf, simulate  # noqa: E402
-from ff_common.taught import max_differential_input  # noqa: E402
+from ff_common.servo_model import closed_loop_tf, simulate
+from ff_common.taught import max_differential_input
 
 KV, KP, T, P, W_M = 150.0, 37.5, 0.002, 1e-4, 0.7
 
@@ -41,7 +41,7 @@ def paper_numbers() -> None:
     print(f'eq. (19) at mu=-165 per rad of dr: {unit:.6f} (rad/s)/rad')
     print(f'dr_m that maps to 0.700 rad/s at mu=-165: {W_M / unit:.6e} rad')
     for label, dr in [('1.1741e-3 rad', 1.1741e-3), ('0.072 rad (printed)', 0.072),
-                      ('0.072 deg = %.6e rad' % math.radians(0.072), math.radians(0.072))]:
+                      (f'0.072 deg = {math.radians(0.072):.6e} rad', math.radians(0.072))]:
         pk = {mu: peak_control_input(mu, dr, KV, T, eta) for mu in (-40.0, -75.0, -165.0, -1500.0)}
         text = ', '.join(f'mu={mu:g}: {v:.4f}' for mu, v in pk.items())
         try:

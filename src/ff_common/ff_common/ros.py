@@ -15,7 +15,8 @@ names the field and the value.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any
 
 import rclpy
 from builtin_interfaces.msg import Time

@@ -36,13 +36,13 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from numpy.typing import NDArray
 from scipy import signal
 
 from ff_common.validation import (
     check_optional_positive,
     check_positive,
     check_trajectory,
-    check_vector,
 )
 
 __all__ = [
@@ -84,7 +84,7 @@ class DriveDiscretization:
     b1: float
     b2: float
 
-    def matrices(self) -> tuple[np.ndarray, np.ndarray]:
+    def matrices(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Return ``(Ad, Bd)`` as arrays of shape (2, 2) and (2,)."""
         ad = np.array([[1.0, self.a12], [0.0, self.a22]])
         bd = np.array([self.b1, self.b2])
@@ -140,10 +140,10 @@ class ClosedLoopTF:
     with 0: y[n] depends on u up to n-1 only; ``num_w = Kp (den - num_y)``.
     """
 
-    num_y: np.ndarray
-    num_v: np.ndarray
-    num_w: np.ndarray
-    den: np.ndarray
+    num_y: NDArray[np.float64]
+    num_v: NDArray[np.float64]
+    num_w: NDArray[np.float64]
+    den: NDArray[np.float64]
 
 
 def closed_loop_tf(kp: float, kv: float, period: float) -> ClosedLoopTF:
@@ -173,9 +173,10 @@ def closed_loop_tf(kp: float, kv: float, period: float) -> ClosedLoopTF:
     return ClosedLoopTF(num_y=num_y, num_v=num_v, num_w=kp * (den - num_y), den=den)
 
 
-def step_kernel(y: np.ndarray, v: np.ndarray, u: np.ndarray, kp: float,
-                 w_max: float | None, d: DriveDiscretization
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def step_kernel(y: NDArray[np.float64], v: NDArray[np.float64], u: NDArray[np.float64],
+                kp: float, w_max: float | None, d: DriveDiscretization
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+                           NDArray[np.bool_]]:
     """One period of the drive for all joints: the single shared implementation.
 
     Trusts its arguments (the callers validate them once).
@@ -213,9 +214,11 @@ def step_kernel(y: np.ndarray, v: np.ndarray, u: np.ndarray, kp: float,
     return y_next, v_next, w, saturated
 
 
-def _simulate_sequential(u: np.ndarray, kp: float, w_max: float | None,
-                         d: DriveDiscretization, y0: np.ndarray, v0: np.ndarray
-                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _simulate_sequential(u: NDArray[np.float64], kp: float, w_max: float | None,
+                         d: DriveDiscretization, y0: NDArray[np.float64],
+                         v0: NDArray[np.float64]
+                         ) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                    NDArray[np.float64], NDArray[np.bool_]]:
     n_samples = u.shape[0]
     y = np.empty_like(u)
     v = np.empty_like(u)
@@ -231,7 +234,7 @@ def _simulate_sequential(u: np.ndarray, kp: float, w_max: float | None,
 
 def simulate(commands: npt.ArrayLike, kp: float, kv: float, period: float,
              w_max: float | None = None, *, check_finite: bool = True
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+             ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Simulate the drive over a whole command trajectory.
 
     Parameters

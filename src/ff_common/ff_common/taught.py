@@ -17,8 +17,9 @@ an ERROR diagnostic while it keeps running.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -75,7 +76,7 @@ class TaughtData:
     @property
     def times(self) -> NDArray[np.float64]:
         """Due time of each sample, ``t_start + n T`` in s, shape (N,)."""
-        return self.t_start + self.period * np.arange(self.n_samples)
+        return self.t_start + self.period * np.arange(self.n_samples, dtype=np.float64)
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from numpy.typing import NDArray
 
 __all__ = [
     'check_positive',
@@ -118,7 +119,7 @@ def check_mu_range(name: str, value: Any) -> tuple[float, float]:
     return fastest, slowest
 
 
-def _as_float_array(name: str, value: Any) -> np.ndarray:
+def _as_float_array(name: str, value: Any) -> NDArray[np.float64]:
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -133,7 +134,7 @@ def _short(value: Any, limit: int = 80) -> str:
     return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
-def _check_finite(name: str, arr: np.ndarray) -> None:
+def _check_finite(name: str, arr: NDArray[np.float64]) -> None:
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0]
         index = tuple(int(i) for i in bad)
@@ -143,7 +144,7 @@ def _check_finite(name: str, arr: np.ndarray) -> None:
 
 
 def check_trajectory(name: str, value: npt.ArrayLike, *, min_samples: int = 2,
-                     check_finite: bool = True) -> np.ndarray:
+                     check_finite: bool = True) -> NDArray[np.float64]:
     """Return ``value`` as a finite float array of shape (N, J), N >= min_samples.
 
     Parameters
@@ -187,7 +188,7 @@ def check_trajectory(name: str, value: npt.ArrayLike, *, min_samples: int = 2,
     return arr
 
 
-def check_vector(name: str, value: npt.ArrayLike, size: int | None = None) -> np.ndarray:
+def check_vector(name: str, value: npt.ArrayLike, size: int | None = None) -> NDArray[np.float64]:
     """Return ``value`` as a finite 1-D float array (of length ``size`` if given)."""
     arr = _as_float_array(name, value)
     if arr.ndim != 1 or arr.size < 1 or (size is not None and arr.size != size):

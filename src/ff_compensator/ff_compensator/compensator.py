@@ -31,6 +31,7 @@ from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
+from numpy.typing import NDArray
 from scipy import signal
 
 from ff_common.servo_model import closed_loop_tf
@@ -52,20 +53,22 @@ Discretization = Literal['zoh', 'tustin']
 #: across blocks (identical result), the blocks stay in cache (about 1.5x
 #: faster on 10^6 x 6 than one pass).
 _BLOCK = 16384
-DISCRETIZATIONS: tuple[str, ...] = get_args(Discretization)
+DISCRETIZATIONS: tuple[Discretization, ...] = get_args(Discretization)
 
 
-def check_discretization(discretization: str) -> str:
+def check_discretization(discretization: str) -> Discretization:
     """Return ``discretization`` if it is one of :data:`DISCRETIZATIONS`, else raise ValueError."""
-    if discretization not in DISCRETIZATIONS:
-        message = (f"discretization must be one of {DISCRETIZATIONS}, "
-                   f"got {discretization!r}")
-        raise ValueError(message)
-    return discretization
+    for option in DISCRETIZATIONS:
+        if discretization == option:
+            return option
+    message = (f"discretization must be one of {DISCRETIZATIONS}, "
+               f"got {discretization!r}")
+    raise ValueError(message)
 
 
 def compensator_tf(mu: float, kv: float, kp: float, period: float, *,
-                   discretization: Discretization = 'zoh') -> tuple[np.ndarray, np.ndarray]:
+                   discretization: Discretization = 'zoh'
+                   ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Discrete F(z) as ``(b, a)`` in powers of z^-1, ``a[0] = 1``.
 
     Parameters
@@ -124,7 +127,8 @@ def compensator_tf(mu: float, kv: float, kp: float, period: float, *,
 
 
 def compensate(taught: npt.ArrayLike, mu: float, kv: float, kp: float, period: float, *,
-               discretization: Discretization = 'zoh', check_finite: bool = True) -> np.ndarray:
+               discretization: Discretization = 'zoh',
+               check_finite: bool = True) -> NDArray[np.float64]:
     """Modified taught data u = F r for a whole trajectory (offline).
 
     Parameters
@@ -150,7 +154,8 @@ def compensate(taught: npt.ArrayLike, mu: float, kv: float, kp: float, period: f
     Notes
     -----
     Whole-array ``scipy.signal.lfilter`` along axis 0 in deviation
-    variables ``r - r[0]`` (in cache-sized row blocks, state carried over).  References: eq. (2); DESIGN.md section 2.
+    variables ``r - r[0]`` (in cache-sized row blocks, state carried over).
+    References: eq. (2); DESIGN.md section 2.
 
     Examples
     --------
@@ -172,7 +177,7 @@ def compensate(taught: npt.ArrayLike, mu: float, kv: float, kp: float, period: f
 
 
 def exact_check_sos(mu: float, kv: float, kp: float, period: float, *,
-                    discretization: Discretization = 'zoh') -> np.ndarray:
+                    discretization: Discretization = 'zoh') -> NDArray[np.float64]:
     """Second-order sections of r -> w: compensator then sampled servo loop.
 
     Section 1 is F(z) from :func:`compensator_tf`, section 2 is the
@@ -191,7 +196,7 @@ def exact_check_sos(mu: float, kv: float, kp: float, period: float, *,
 
 def simulated_peak(taught: npt.ArrayLike, mu: float, kv: float, kp: float, period: float, *,
                    discretization: Discretization = 'zoh',
-                   check_finite: bool = True) -> np.ndarray:
+                   check_finite: bool = True) -> NDArray[np.float64]:
     """Exact check: true peak |w| per joint over the whole trajectory, unsaturated.
 
     Runs the taught data through the implemented compensator and the servo

@@ -8,6 +8,7 @@ it comes from.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass, replace
 from typing import Any, Literal, get_args
@@ -127,10 +128,8 @@ def problems(cfg: CompensatorConfig) -> list[str]:
             out.append(f'{name} must be a finite number < 0 (1/s), or 0.0 for the default, '
                        f'got {value!r}')
     rng = None
-    try:
+    with contextlib.suppress(TypeError):   # a non-numeric kv, reported above
         rng = cfg.mu_range
-    except TypeError:
-        pass
     if rng is not None and not rng[0] < rng[1]:
         out.append(f'mu_fastest must be below mu_slowest, got mu range {rng!r}')
     if isinstance(cfg.period, (int, float)) and cfg.period > 0 \

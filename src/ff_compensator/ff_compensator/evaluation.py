@@ -12,11 +12,12 @@ interval into the ``window=(start, stop)`` sample indices accepted here.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import numpy.typing as npt
+from numpy.typing import NDArray
 
 from ff_common.servo_model import SATURATION_RTOL
 from ff_common.validation import check_nonnegative, check_positive, check_trajectory
@@ -31,7 +32,7 @@ __all__ = [
     'contouring_distance',
 ]
 
-ForwardKinematics = Callable[[np.ndarray], npt.ArrayLike]
+ForwardKinematics = Callable[[NDArray[np.float64]], npt.ArrayLike]
 Window = tuple[int, int]
 
 
@@ -39,8 +40,8 @@ Window = tuple[int, int]
 class TrackingError:
     """Joint-space tracking error r - y per joint [rad], arrays of shape (J,)."""
 
-    rms: np.ndarray
-    max: np.ndarray
+    rms: NDArray[np.float64]
+    max: NDArray[np.float64]
 
 
 @dataclass(frozen=True, eq=False)
@@ -52,10 +53,10 @@ class CartesianError:
     The RMS and max values are over the window (whole trajectory if none).
     """
 
-    sync: np.ndarray
+    sync: NDArray[np.float64]
     sync_rms: float
     sync_max: float
-    contour: np.ndarray
+    contour: NDArray[np.float64]
     contour_rms: float
     contour_max: float
     window: Window
@@ -98,7 +99,8 @@ def _check_window(window: Window | None, n_samples: int) -> Window:
     return first, stop
 
 
-def _pair(reference: npt.ArrayLike, actual: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+def _pair(reference: npt.ArrayLike, actual: npt.ArrayLike
+          ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     r = check_trajectory('reference', reference)
     y = check_trajectory('actual', actual)
     if r.shape != y.shape:
@@ -132,7 +134,7 @@ def tracking_error(reference: npt.ArrayLike, actual: npt.ArrayLike, *,
 
 
 def saturated_samples(w: npt.ArrayLike, w_max: float, *,
-                      window: Window | None = None) -> np.ndarray:
+                      window: Window | None = None) -> NDArray[np.intp]:
     """Number of saturated samples per joint.
 
     A sample counts when ``|w| >= w_max * (1 - 1e-9)``
@@ -156,11 +158,12 @@ def saturated_samples(w: npt.ArrayLike, w_max: float, *,
     w_arr = check_trajectory('w', w, min_samples=1)
     w_max = check_positive('w_max', w_max)
     first, stop = _check_window(window, w_arr.shape[0])
-    return np.count_nonzero(np.abs(w_arr[first:stop]) >= w_max * (1.0 - SATURATION_RTOL),
-                            axis=0)
+    counts: NDArray[np.intp] = np.count_nonzero(
+        np.abs(w_arr[first:stop]) >= w_max * (1.0 - SATURATION_RTOL), axis=0)
+    return counts
 
 
-def _fk(fk: ForwardKinematics, q: np.ndarray, name: str) -> np.ndarray:
+def _fk(fk: ForwardKinematics, q: NDArray[np.float64], name: str) -> NDArray[np.float64]:
     p = np.asarray(fk(q), dtype=float)
     if p.shape != (q.shape[0], 3) or not np.all(np.isfinite(p)):
         message = (f'fk({name}) must return finite positions of shape ({q.shape[0]}, 3), '
@@ -170,7 +173,7 @@ def _fk(fk: ForwardKinematics, q: np.ndarray, name: str) -> np.ndarray:
 
 
 def contouring_distance(points: npt.ArrayLike, path: npt.ArrayLike, *,
-                        chunk: int = 2_000_000) -> np.ndarray:
+                        chunk: int = 2_000_000) -> NDArray[np.float64]:
     """Distance [m] from each point (P, 3) to the polyline through path (M, 3).
 
     Exact point-to-segment distances, minimized over all M - 1 segments

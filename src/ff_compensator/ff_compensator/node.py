@@ -20,17 +20,19 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
-from ff_common.deadline import DeadlineStreamer, StreamStats
-from ff_common.ros import (changed_values, declare_config, diagnostic_array,
-                                  read_config_values, spin_node, stamp_from_ns)
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
+from ff_common.deadline import DeadlineStreamer, StreamStats
+from ff_common.ros import (changed_values, declare_config, diagnostic_array,
+                           read_config_values, spin_node, stamp_from_ns)
+from ff_common.taught import from_joint_trajectory
+
 from .config import CompensatorConfig, ConfigError, validate
 from .prepare import Prepared, format_summary, prepare, summary_rows
-from ff_common.taught import from_joint_trajectory
 
 __all__ = ['CompensatorNode', 'main', 'TAUGHT_QOS']
 
@@ -62,7 +64,7 @@ _PARAMS: dict[str, tuple[str, bool]] = {
 _DEFAULTS = CompensatorConfig()
 
 
-class CompensatorNode(Node):
+class CompensatorNode(Node):  # type: ignore[misc]  # rclpy ships no type information
     """Select the feedforward pole for each taught trajectory and stream u every T.
 
     Parameters
@@ -103,7 +105,7 @@ class CompensatorNode(Node):
         self.create_subscription(JointTrajectory, 'taught_data', self._on_taught_data, TAUGHT_QOS)
         self.create_service(Trigger, '~/start', self._on_start)
         self.create_service(Trigger, '~/stop', self._on_stop)
-        self._waiting_timer = None
+        self._waiting_timer: Timer | None = None
         self.create_timer(1.0, self._publish_diagnostics)
         self.get_logger().info(
             f'ready: waiting for taught_data (selection={self.cfg.selection}, '
@@ -212,7 +214,8 @@ class CompensatorNode(Node):
         self.get_logger().info(
             f'stream {"complete" if stats.complete else "stopped"}: '
             f'{stats.published}/{stats.total} samples, {stats.late} late '
-            f'(> {stats.late_threshold * 1e3:g} ms), max lateness {stats.max_lateness * 1e3:.2f} ms, '
+            f'(> {stats.late_threshold * 1e3:g} ms), '
+            f'max lateness {stats.max_lateness * 1e3:.2f} ms, '
             f'p99 {stats.percentile(99) * 1e3:.2f} ms')
         self._publish_diagnostics()
 
@@ -246,7 +249,10 @@ class CompensatorNode(Node):
 
     @staticmethod
     def _selection_status(prep: Prepared) -> tuple[bytes, str, list[tuple[str, str]]]:
-        """(level, message, rows) of the selection: WARN when the exact check predicts saturation."""
+        """(level, message, rows) of the selection.
+
+        WARN when the exact check predicts saturation, else OK.
+        """
         text = f'mu = {prep.mu:.3f} 1/s' if prep.mu is not None else 'uncompensated'
         if prep.within_limit:
             return DiagnosticStatus.OK, text, summary_rows(prep)
@@ -260,7 +266,8 @@ class CompensatorNode(Node):
     def _publish_diagnostics(self) -> None:
         prep = self.prepared
         if self._last_error:
-            self._publish_status(DiagnosticStatus.ERROR, f'taught_data rejected: {self._last_error}', [])
+            self._publish_status(DiagnosticStatus.ERROR,
+                                 f'taught_data rejected: {self._last_error}', [])
         elif prep is not None:
             self._publish_status(*self._selection_status(prep))
         else:

@@ -25,13 +25,16 @@ why dr_m is not the printed 0.072 rad).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Literal
+from itertools import pairwise
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
+from numpy.typing import NDArray
 
-from ff_common.taught import DifferentialInput, max_differential_input
+from ff_common.taught import max_differential_input
 from ff_common.validation import (
     check_mu_range,
     check_nonnegative,
@@ -124,7 +127,7 @@ class PoleSelection:
         Human-readable remarks: active range bound, monotonicity failures.
     evaluations : tuple of (mu, peak)
         Every evaluated pole and its (predicted or simulated max) peak.
-    discretization : str or None
+    discretization : {'zoh', 'tustin'} or None
         Compensator discretization used by the exact mode.
     """
 
@@ -139,11 +142,11 @@ class PoleSelection:
     mu_range: tuple[float, float]
     dr_joint: int | None = None
     dr_sample: int | None = None
-    simulated_peak: np.ndarray | None = None
+    simulated_peak: NDArray[np.float64] | None = None
     monotonic: bool | None = None
     note: str = ''
     evaluations: tuple[tuple[float, float], ...] = ()
-    discretization: str | None = None
+    discretization: Discretization | None = None
 
 
 # ---------------------------------------------------------------------------
@@ -220,7 +223,7 @@ def _peak_scalar(mu: float, dr: float, kv: float, period: float, eta: int) -> fl
 
 
 def peak_control_input(mu: float | npt.ArrayLike, dr: float, kv: float, period: float,
-                       eta: int) -> float | np.ndarray:
+                       eta: int) -> float | NDArray[np.float64]:
     """Predicted peak control input w(nT) of eq. (19), vectorized over mu.
 
     For a constant differential input dr over the last eta + 1 samples::
@@ -283,7 +286,7 @@ def peak_control_input(mu: float | npt.ArrayLike, dr: float, kv: float, period: 
         num = (-np.expm1(a * (eta + 1)) * one_minus_x
                + period * (kv + mu_arr) * x
                * (1.0 - (eta + 1) * np.exp(a * eta) + eta * np.exp(a * (eta + 1))))
-        out = mu_arr * mu_arr * dr * num / (kv * one_minus_x * one_minus_x)
+        out: NDArray[np.float64] = mu_arr * mu_arr * dr * num / (kv * one_minus_x * one_minus_x)
     if np.any(small):
         k = np.arange(eta + 1)
         ms = mu_arr[small][..., None]
@@ -308,7 +311,7 @@ def _monotonic_check(pairs: list[tuple[float, float]], rtol: float = 1e-12
         return None, ''
     ordered = sorted(pairs)
     failures = []
-    for (mu_fast, peak_fast), (mu_slow, peak_slow) in zip(ordered, ordered[1:]):
+    for (mu_fast, peak_fast), (mu_slow, peak_slow) in pairwise(ordered):
         if mu_fast == mu_slow:
             continue
         if peak_fast < peak_slow - rtol * max(abs(peak_slow), 1e-300):
@@ -327,7 +330,7 @@ def _where(joint: int | None, sample: int | None) -> str:
     return f' (joint {joint}, sample {sample})'
 
 
-def _solve(f: Callable[[float], float], lo: float, hi: float, *, method: str,
+def _solve(f: Callable[[float], float], lo: float, hi: float, *, method: Method,
            mu0: float, dmu: float, xtol: float, maxiter: int,
            f_lo: float) -> tuple[float, int, bool]:
     """Find the fastest mu in [lo, hi] with f(mu) <= 0; f decreasing in mu.
@@ -465,7 +468,7 @@ def _check_solver_options(dmu: float, xtol: float, maxiter: int) -> None:
 
 
 def _select_pole(dr_max: float, w_max: float, kv: float, period: float, p: float, *,
-                 method: str, mu_range: tuple[float, float] | None, mu0: float | None,
+                 method: Method, mu_range: tuple[float, float] | None, mu0: float | None,
                  dmu: float, xtol: float, maxiter: int, dr_joint: int | None = None,
                  dr_sample: int | None = None) -> PoleSelection:
     dr_max = check_nonnegative('dr_max', dr_max)
@@ -601,7 +604,7 @@ def select_pole_exact(taught: npt.ArrayLike, w_max: float, kv: float, kp: float,
     di = max_differential_input(r, check_finite=False)
 
     evaluations: list[tuple[float, float]] = []
-    peaks: dict[float, np.ndarray] = {}
+    peaks: dict[float, NDArray[np.float64]] = {}
 
     def g(mu: float) -> float:
         per_joint = simulated_peak(r, mu, kv, kp, period, discretization=discretization,

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from ff_common.servo_model import simulate
@@ -25,7 +26,10 @@ from .config import CompensatorConfig
 from .pole_selection import (decay_horizon, peak_control_input, select_pole_exact,
                              select_pole_for_trajectory)
 
-__all__ = ['Prepared', 'prepare', 'summary_rows', 'format_summary']
+__all__ = ['Source', 'Prepared', 'prepare', 'summary_rows', 'format_summary']
+
+#: How :func:`prepare` found mu (``'fixed'``: the ``pole`` parameter).
+Source = Literal['paper', 'exact', 'fixed', 'none']
 
 
 @dataclass(frozen=True)
@@ -40,8 +44,8 @@ class Prepared:
         The configuration it was prepared with.
     mu : float or None
         The pole in 1/s; None when compensation is off (``selection='none'``).
-    source : str
-        How mu was found: 'paper', 'exact', 'fixed' or 'none'.
+    source : {'paper', 'exact', 'fixed', 'none'}
+        How mu was found.
     eta : int
         Decay horizon of eq. (21).
     dr_max : float
@@ -71,7 +75,7 @@ class Prepared:
     taught: TaughtData
     config: CompensatorConfig
     mu: float | None
-    source: str
+    source: Source
     eta: int
     dr_max: float
     dr_joint: int
@@ -92,7 +96,8 @@ class Prepared:
 
 def _uncompensated_peak(r: NDArray[np.float64], cfg: CompensatorConfig) -> NDArray[np.float64]:
     _, _, w = simulate(r, cfg.kp, cfg.kv, cfg.period, check_finite=False)
-    return np.max(np.abs(w), axis=0)
+    peak: NDArray[np.float64] = np.max(np.abs(w), axis=0)
+    return peak
 
 
 def prepare(taught: TaughtData, cfg: CompensatorConfig) -> Prepared:
@@ -115,8 +120,9 @@ def prepare(taught: TaughtData, cfg: CompensatorConfig) -> Prepared:
     Raises
     ------
     ValueError
-        From the core on bad numbers; :class:`~ff_compensator.pole_selection.InfeasibleTrajectoryError`
-        when no pole in the range keeps the peak within w_max.
+        From the core on bad numbers;
+        :class:`~ff_compensator.pole_selection.InfeasibleTrajectoryError` when no
+        pole in the range keeps the peak within w_max.
     """
     if abs(taught.period - cfg.period) > 1e-12:
         msg = f'taught data period {taught.period!r} s differs from period {cfg.period!r} s'
@@ -125,7 +131,7 @@ def prepare(taught: TaughtData, cfg: CompensatorConfig) -> Prepared:
     r = check_trajectory('taught.positions', taught.positions)
     eta = decay_horizon(cfg.kv, cfg.period, cfg.p)
     dr = max_differential_input(r, check_finite=False)
-    kwargs = {} if cfg.mu_range is None else {'mu_range': cfg.mu_range}
+    source: Source
     iterations, converged, note = 0, True, ''
     if cfg.selection == 'none' and cfg.pole == 0.0:
         mu, source, predicted = None, 'none', None
@@ -138,14 +144,15 @@ def prepare(taught: TaughtData, cfg: CompensatorConfig) -> Prepared:
                                  discretization=cfg.discretization, check_finite=False)
         elif cfg.selection == 'exact':
             res = select_pole_exact(r, cfg.w_max, cfg.kv, cfg.kp, cfg.period,
-                                    discretization=cfg.discretization, check_finite=False,
-                                    **kwargs)
+                                    discretization=cfg.discretization,
+                                    mu_range=cfg.mu_range, check_finite=False)
             mu, source = float(res.mu), 'exact'
             sim = np.asarray(res.simulated_peak, dtype=float)
             iterations, converged, note = res.iterations, res.converged, res.note
         else:
             res = select_pole_for_trajectory(r, cfg.w_max, cfg.kv, cfg.period, cfg.p,
-                                             method='newton', check_finite=False, **kwargs)
+                                             method='newton', mu_range=cfg.mu_range,
+                                             check_finite=False)
             mu, source = float(res.mu), 'paper'
             iterations, converged, note = res.iterations, res.converged, res.note
             sim = simulated_peak(r, mu, cfg.kv, cfg.kp, cfg.period,
@@ -164,20 +171,22 @@ def summary_rows(prep: Prepared) -> list[tuple[str, str]]:
     """The selection summary as (key, value) strings, for logs and /diagnostics."""
     cfg, taught = prep.config, prep.taught
     names = taught.joint_names
+    dr_time = taught.t_start + prep.dr_sample * cfg.period
     rows = [
-        ('samples', f'{taught.n_samples} ({taught.duration:.3f} s at T = {cfg.period * 1e3:g} ms)'),
+        ('samples',
+         f'{taught.n_samples} ({taught.duration:.3f} s at T = {cfg.period * 1e3:g} ms)'),
         ('selection', prep.source),
         ('discretization', cfg.discretization if prep.mu is not None else 'n/a'),
         ('eta', str(prep.eta)),
-        ('dr_m [rad]', f'{prep.dr_max:.6e} on {names[prep.dr_joint]} at sample '
-                       f'{prep.dr_sample} (t = {taught.t_start + prep.dr_sample * cfg.period:.3f} s)'),
+        ('dr_m [rad]', (f'{prep.dr_max:.6e} on {names[prep.dr_joint]} at sample '
+                        f'{prep.dr_sample} (t = {dr_time:.3f} s)')),
         ('mu [1/s]', 'none (uncompensated)' if prep.mu is None else repr(prep.mu)),
         ('predicted peak |w| [rad/s]',
          'n/a' if prep.predicted_peak is None else f'{prep.predicted_peak:.4f}'),
         ('w_max [rad/s]', f'{cfg.w_max:g}'),
     ]
     rows += [(f'simulated peak |w| {name} [rad/s]', f'{peak:.4f}')
-             for name, peak in zip(names, prep.simulated_peak)]
+             for name, peak in zip(names, prep.simulated_peak, strict=True)]
     rows += [
         ('within limit (exact check)', 'yes' if prep.within_limit else 'NO'),
         ('iterations', str(prep.iterations)),

@@ -11,13 +11,15 @@ sits on the second joint, as in the paper.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 __all__ = ['triangular_profile']
 
 
 def triangular_profile(dr_max: float = 1.1741e-3, period: float = 0.002,
                        accel: float = 1.5, scales: tuple[float, ...] = (0.6, 1.0, -0.35),
-                       rest: float = 0.1, start: tuple[float, ...] | None = None) -> np.ndarray:
+                       rest: float = 0.1, start: tuple[float, ...] | None = None
+                       ) -> NDArray[np.float64]:
     """Taught data (N, J) [rad]: rest, accelerate, decelerate, rest.
 
     The velocity peaks at ``dr_max / period`` (0.587 rad/s by default) after
@@ -32,7 +34,7 @@ def triangular_profile(dr_max: float = 1.1741e-3, period: float = 0.002,
     up = np.minimum(tau, t_acc)
     down = np.clip(tau - t_acc, 0.0, t_acc)
     s = 0.5 * accel * up**2 + v_peak * down - 0.5 * accel * down**2   # rad, unit joint
-    r = s[:, None] * np.asarray(scales, dtype=float)[None, :]
+    r: NDArray[np.float64] = s[:, None] * np.asarray(scales, dtype=float)[None, :]
     r *= dr_max / np.max(np.abs(np.diff(r, axis=0)))
     if start is not None:
         r += np.asarray(start, dtype=float)[None, :]

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from numpy.typing import NDArray
 
 from ff_common.servo_model import discretize_drive, step_kernel
 from ff_common.validation import check_optional_positive, check_positive, check_vector
@@ -29,22 +30,23 @@ class DriveStep:
     ``position`` and ``velocity`` are y(nT), y'(nT) at the instant the command
     was applied (the values the position loop used), ``control_input`` is
     w[n] held over the next period, ``saturated`` marks joints whose
-    unclipped control input reached w_max (see :data:`SATURATION_RTOL`).
+    unclipped control input reached w_max (see
+    :data:`ff_common.servo_model.SATURATION_RTOL`).
     Same conventions as the rows of :func:`ff_common.servo_model.simulate`.
     """
 
-    position: np.ndarray
-    velocity: np.ndarray
-    control_input: np.ndarray
-    saturated: np.ndarray
+    position: NDArray[np.float64]
+    velocity: NDArray[np.float64]
+    control_input: NDArray[np.float64]
+    saturated: NDArray[np.bool_]
 
 
 @dataclass(frozen=True, eq=False)
 class DriveState:
     """Current drive state y [rad], y' [rad/s], arrays of shape (J,)."""
 
-    position: np.ndarray
-    velocity: np.ndarray
+    position: NDArray[np.float64]
+    velocity: NDArray[np.float64]
 
 
 class Drive:
@@ -113,7 +115,7 @@ class Drive:
         return DriveState(self._y.copy(), self._v.copy())
 
     @property
-    def saturated_counts(self) -> np.ndarray:
+    def saturated_counts(self) -> NDArray[np.int64]:
         """Saturated steps per joint since the last reset, shape (J,), int."""
         return self._saturated_counts.copy()
 

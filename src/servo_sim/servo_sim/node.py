@@ -11,7 +11,7 @@ Modes (parameter ``mode``):
 
 * ``lockstep`` (default): one model step per received command; the outputs
   are a deterministic function of the commands, equal to
-  :func:`servo_sim.drive.simulate`.
+  :func:`ff_common.servo_model.simulate`.
 * ``wall_clock``: the drive's own T clock (a deadline thread). At each tick
   it takes the newest command; if none arrived since the last tick it holds
   the last one and counts the hold. Commands overwritten before a tick are
@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 import rclpy
+from numpy.typing import NDArray
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -33,11 +34,12 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from .config import ServoConfig, ServoConfigError, validate
 from ff_common.deadline import DeadlineStreamer
-from .drive import Drive
 from ff_common.ros import (changed_values, declare_config, diagnostic_array, ns_from_stamp,
-                         read_config_values, spin_node, stamp_from_ns)
+                           read_config_values, spin_node, stamp_from_ns)
+
+from .config import ServoConfig, ServoConfigError, validate
+from .drive import Drive
 
 __all__ = ['ServoSimNode', 'main']
 
@@ -56,7 +58,7 @@ _PARAMS: dict[str, tuple[str, bool]] = {
 _DEFAULTS = ServoConfig()
 
 
-class ServoSimNode(Node):
+class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type information
     """Simulated joint drives with control-input saturation.
 
     Parameters
@@ -80,8 +82,8 @@ class ServoSimNode(Node):
         self.holds = 0           # wall_clock: ticks that held the last command mid-stream
         self.skipped = 0         # wall_clock: commands overwritten before a tick
         self._pending_holds = 0
-        self._latest: tuple[np.ndarray, int] | None = None
-        self._last_command: np.ndarray | None = None
+        self._latest: tuple[NDArray[np.float64], int] | None = None
+        self._last_command: NDArray[np.float64] | None = None
         self._fresh = False
         self._idle_ticks = 0
         self._reset_requested = False
@@ -99,7 +101,7 @@ class ServoSimNode(Node):
         self._drive_clock: DeadlineStreamer | None = None
         if self.cfg.mode == 'wall_clock':
             self._drive_clock = DeadlineStreamer(self.cfg.period, 2**62, self._tick,
-                                           record_lateness=False)
+                                                 record_lateness=False)
             self._drive_clock.start()
         self.get_logger().info(f'ready ({self.cfg.mode}): Kp={self.cfg.kp} Kv={self.cfg.kv} '
                                f'w_max={self.cfg.w_max} rad/s T={self.cfg.period} s')
@@ -118,7 +120,7 @@ class ServoSimNode(Node):
         return SetParametersResult(successful=True)
 
     # -- commands -------------------------------------------------------------------
-    def _validate(self, msg: JointState) -> np.ndarray | None:
+    def _validate(self, msg: JointState) -> NDArray[np.float64] | None:
         names = list(msg.name)
         position = np.asarray(msg.position, dtype=float)
         problem = ''
@@ -135,7 +137,7 @@ class ServoSimNode(Node):
             return None
         return position
 
-    def _ensure_drive(self, names: list[str], position: np.ndarray) -> Drive:
+    def _ensure_drive(self, names: list[str], position: NDArray[np.float64]) -> Drive:
         if self.drive is None or self._reset_requested:
             cfg = self.cfg
             self.drive = Drive(cfg.kp, cfg.kv, cfg.period, cfg.w_max, position)
@@ -162,7 +164,7 @@ class ServoSimNode(Node):
                 self._latest = (position, stamp_ns)
                 self._fresh = True
 
-    def _step(self, command: np.ndarray, stamp_ns: int) -> None:
+    def _step(self, command: NDArray[np.float64], stamp_ns: int) -> None:
         assert self.drive is not None
         out = self.drive.step(command)
         stamp = stamp_from_ns(stamp_ns)
@@ -208,7 +210,8 @@ class ServoSimNode(Node):
             steps = drive.steps if drive is not None else 0
             values = [('mode', self.cfg.mode), ('steps', str(steps)),
                       ('rejected commands', str(self.rejected))]
-            values += [(f'saturated samples {n}', str(c)) for n, c in zip(self.joint_names, counts)]
+            values += [(f'saturated samples {n}', str(c))
+                       for n, c in zip(self.joint_names, counts, strict=True)]
             if self.cfg.mode == 'wall_clock':
                 values += [('held (late) ticks', str(self.holds)),
                            ('skipped commands', str(self.skipped))]
