@@ -4,8 +4,21 @@ rclpy's timers miss and bunch at 500 Hz (DESIGN.md 3: p99 period error over
 1.9 ms, worst case over 70 ms on this class of machine), so the compensator
 streams from a dedicated thread that sleeps to *absolute* deadlines
 ``t0 + n T`` on the monotonic clock. A stall makes samples late; it never
-drops one: after a stall the overdue samples are published at once, in
-order, and the schedule resumes on the original grid (no drift).
+drops one. What happens after a stall longer than ``stall_budget`` is the
+``on_stall`` policy:
+
+* ``'shift'`` (the default of the compensator): the rest of the stream is
+  re-timed so that it continues from the late sample, one sample per period,
+  without a burst (stamps move with it);
+* ``'catch_up'``: the overdue samples are published at once, in order, and
+  the schedule resumes on the original grid (no drift, but a burst);
+* ``'abort'``: re-timed as with ``'shift'``, and the owner is told (its
+  ``on_stall`` callback) so that it can end the stream with a controlled stop.
+
+Every stall is counted with its length in :class:`StreamStats`. The owner can
+replace the rest of a running stream atomically between two samples
+(:meth:`DeadlineStreamer.replace_tail`): that is how a controlled stop takes
+over from the remaining samples.
 
 The module is ROS-free; a node hands it a ``publish(n, due_ns)`` callable.
 The compensator streams its precomputed commands with it, and the servo
@@ -20,10 +33,14 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Literal, get_args
 
 import numpy as np
 
-__all__ = ['StreamStats', 'DeadlineStreamer', 'sleep_until']
+__all__ = ['StallPolicy', 'STALL_POLICIES', 'StreamStats', 'DeadlineStreamer', 'sleep_until']
+
+StallPolicy = Literal['shift', 'catch_up', 'abort']
+STALL_POLICIES: tuple[StallPolicy, ...] = get_args(StallPolicy)
 
 #: Longest single wait [ns]: a stop request is honoured within this time.
 _SLICE_NS = 50_000_000
@@ -82,6 +99,17 @@ class StreamStats:
         Largest lateness so far in seconds.
     late_threshold : float
         Lateness above which a sample counts as late, in seconds.
+    stalls : int
+        Stalls longer than the stall budget (a catch-up burst counts once).
+    stall_time : float
+        Their total length in seconds.
+    worst_stall : float
+        The longest one in seconds.
+    shifted : float
+        How far the schedule was re-timed in all, in seconds (``'shift'`` and
+        ``'abort'`` policies).
+    stop_reason : str
+        Why the stream ended before its original end ('' if it did not).
     """
 
     published: int = 0
@@ -90,6 +118,11 @@ class StreamStats:
     late_threshold: float = 0.0
     lateness: list[float] = field(default_factory=list)
     worst: float = 0.0
+    stalls: int = 0
+    stall_time: float = 0.0
+    worst_stall: float = 0.0
+    shifted: float = 0.0
+    stop_reason: str = ''
 
     @property
     def max_lateness(self) -> float:
@@ -104,8 +137,8 @@ class StreamStats:
 
     @property
     def complete(self) -> bool:
-        """True when every sample of the stream was published."""
-        return self.total > 0 and self.published == self.total
+        """True when every sample of the stream was published and it did not end early."""
+        return self.total > 0 and self.published == self.total and not self.stop_reason
 
 
 class DeadlineStreamer:
@@ -131,25 +164,50 @@ class DeadlineStreamer:
     record_lateness : bool, optional
         Keep every sample's lateness (for percentiles). Off for endless
         streams, which then keep only counts and the worst case.
+    on_stall : {'shift', 'catch_up', 'abort'}, optional
+        What a stall longer than ``stall_budget`` does (module docstring).
+        Default ``'catch_up'``, the plain clock (the servo simulator's drive
+        clock); the compensator's default is ``'shift'``.
+    stall_budget : float, optional
+        Lateness [s] beyond which a sample counts as a stall (default 0.02).
+    stall_callback : callable, optional
+        ``stall_callback(n, lateness_s)``, called from the stream thread
+        before sample n is published, once per stall (for ``'abort'`` the
+        owner ends the stream from it, e.g. with :meth:`replace_tail`).
 
     Notes
     -----
     Deadlines run on ``time.monotonic_ns`` so wall-clock jumps do not
-    disturb the schedule; stamps are ``t0_stamp + n * period``, exact
-    multiples of the period.
+    disturb the schedule; stamps are ``t0_stamp + n * period`` plus the
+    accumulated shift, so without a shift they are exact multiples of the
+    period.
     """
 
     def __init__(self, period: float, total: int, publish: Callable[[int, int], None], *,
                  late_threshold: float | None = None,
                  on_done: Callable[[StreamStats], None] | None = None,
                  stamp_clock: Callable[[], int] = time.time_ns,
-                 record_lateness: bool = True) -> None:
+                 record_lateness: bool = True, on_stall: StallPolicy = 'catch_up',
+                 stall_budget: float = 0.02,
+                 stall_callback: Callable[[int, float], None] | None = None) -> None:
         if not (np.isfinite(period) and period > 0):
             msg = f'period must be a finite number > 0 s, got {period!r}'
             raise ValueError(msg)
         if int(total) != total or total < 1:
             msg = f'total must be an integer >= 1, got {total!r}'
             raise ValueError(msg)
+        if on_stall not in STALL_POLICIES:
+            msg = f'on_stall must be one of {STALL_POLICIES}, got {on_stall!r}'
+            raise ValueError(msg)
+        if not (np.isfinite(stall_budget) and stall_budget > 0):
+            msg = f'stall_budget must be a finite number > 0 s, got {stall_budget!r}'
+            raise ValueError(msg)
+        self._policy: StallPolicy = on_stall
+        self._budget_ns = round(stall_budget * 1e9)
+        self._stall_callback = stall_callback
+        # Held while a sample is published, and by replace_tail: a tail is
+        # replaced between two samples, never during one.
+        self._lock = threading.RLock()
         self._period_ns = round(period * 1e9)
         self._publish = publish
         self._on_done = on_done
@@ -168,15 +226,46 @@ class DeadlineStreamer:
             msg = 'stream already started'
             raise RuntimeError(msg)
         delay_ns = round(max(delay, 0.0) * 1e9)
-        t0_mono = time.monotonic_ns() + delay_ns
+        t0_mono = self._now_ns() + delay_ns
         self.t0_stamp_ns = self._stamp_clock() + delay_ns
         self._thread = threading.Thread(target=self._run, args=(t0_mono,),
                                         name='ff_stream', daemon=True)
         self._thread.start()
 
     def stop(self) -> None:
-        """Ask the stream to end after the sample in progress."""
+        """Ask the stream to end after the sample in progress (an abrupt end).
+
+        A node that commands a joint ends a stream with :meth:`replace_tail`
+        and a stop trajectory instead; ``stop`` is for shutting the thread down.
+        """
         self._stop.set()
+
+    def replace_tail(self, make_tail: Callable[[int], int], reason: str) -> int:
+        """Replace the samples not yet published, atomically between two samples.
+
+        Parameters
+        ----------
+        make_tail : callable
+            ``make_tail(n_next) -> total``: called with the index of the first
+            sample not yet published; it sets up what ``publish`` sends from
+            ``n_next`` on and returns the new total (>= ``n_next``).
+        reason : str
+            Why the stream ends early; kept in ``stats.stop_reason``.
+
+        Returns
+        -------
+        int
+            The new total.
+        """
+        with self._lock:
+            n_next = self.stats.published
+            total = int(make_tail(n_next))
+            if total < n_next:
+                msg = f'make_tail must return a total >= {n_next}, got {total}'
+                raise ValueError(msg)
+            self.stats.total = total
+            self.stats.stop_reason = reason
+        return total
 
     def join(self, timeout: float | None = None) -> bool:
         """Wait for the stream thread; True once it has ended."""
@@ -193,21 +282,56 @@ class DeadlineStreamer:
     def _run(self, t0_mono: int) -> None:
         stats = self.stats
         assert self.t0_stamp_ns is not None
+        offset = 0          # ns the schedule has been re-timed by (shift, abort)
+        stalled = False     # inside a catch-up burst: counted once
+        n = 0
         try:
-            for n in range(stats.total):
-                due = t0_mono + n * self._period_ns
-                if not sleep_until(due, self._stop):
+            while n < stats.total:
+                due = t0_mono + n * self._period_ns + offset
+                if not self._sleep_until(due):
                     break
-                lateness = max(time.monotonic_ns() - due, 0) * 1e-9
-                self._publish(n, self.t0_stamp_ns + n * self._period_ns)
-                if self._record:
-                    stats.lateness.append(lateness)
-                stats.worst = max(stats.worst, lateness)
-                stats.published += 1
-                if lateness > stats.late_threshold:
-                    stats.late += 1
+                late_ns = max(self._now_ns() - due, 0)
+                if late_ns > self._budget_ns:
+                    if not stalled:
+                        self._count_stall(n, late_ns)
+                    stalled = self._policy == 'catch_up'
+                    if self._policy != 'catch_up':
+                        offset += late_ns
+                        stats.shifted += late_ns * 1e-9
+                else:
+                    stalled = False
+                with self._lock:
+                    if n >= stats.total:      # the tail was replaced by a shorter one
+                        break
+                    self._publish(n, self.t0_stamp_ns + n * self._period_ns + offset)
+                    stats.published += 1
+                self._count_lateness(late_ns * 1e-9)
+                n += 1
         except BaseException as exc:  # reported by the owner, never silently lost
             self.error = exc
         finally:
             if self._on_done is not None:
                 self._on_done(stats)
+
+    # The clock, overridable by a test double (tests/core/test_deadline.py).
+    def _now_ns(self) -> int:
+        return time.monotonic_ns()
+
+    def _sleep_until(self, due_ns: int) -> bool:
+        return sleep_until(due_ns, self._stop)
+
+    def _count_stall(self, n: int, late_ns: int) -> None:
+        stats = self.stats
+        stats.stalls += 1
+        stats.stall_time += late_ns * 1e-9
+        stats.worst_stall = max(stats.worst_stall, late_ns * 1e-9)
+        if self._stall_callback is not None:
+            self._stall_callback(n, late_ns * 1e-9)
+
+    def _count_lateness(self, lateness: float) -> None:
+        stats = self.stats
+        if self._record:
+            stats.lateness.append(lateness)
+        stats.worst = max(stats.worst, lateness)
+        if lateness > stats.late_threshold:
+            stats.late += 1

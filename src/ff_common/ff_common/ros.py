@@ -53,17 +53,30 @@ def declare_config(node: Node, defaults: Any, spec: Mapping[str, tuple[str, bool
         # Dynamically typed, so "kv:=150" (an integer), a string list for an empty
         # default (which rclpy would type as a byte array) and a wrong-kind value all
         # reach the config's validator, which names field and value.
-        ptype = (ParameterType.PARAMETER_STRING_ARRAY if isinstance(value, tuple)
-                 else _TYPES[type(value)])
+        ptype = _TYPES[type(value)] if not isinstance(value, tuple) else (
+            ParameterType.PARAMETER_DOUBLE_ARRAY if _is_float_tuple(value)
+            else ParameterType.PARAMETER_STRING_ARRAY)
         descriptor = ParameterDescriptor(type=ptype, description=description,
                                          read_only=read_only, dynamic_typing=True)
         node.declare_parameter(name, _ros_value(value), descriptor)
 
 
+def _is_float_tuple(value: tuple[Any, ...]) -> bool:
+    """A tuple default of floats is a double array; any other (strings, empty) a string array."""
+    return bool(value) and all(isinstance(v, float) for v in value)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
 def _coerce(default: Any, value: Any) -> Any:
     if isinstance(default, tuple):
-        return tuple(value or ())
-    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        items = tuple(value or ())
+        if _is_float_tuple(default):   # "path_tolerance:=[1]" is what people type
+            return tuple(float(v) if _is_int(v) else v for v in items)
+        return items
+    if isinstance(default, float) and _is_int(value):
         return float(value)
     return value
 

@@ -43,6 +43,7 @@ from ff_common.validation import (
     check_optional_positive,
     check_positive,
     check_trajectory,
+    check_vector,
 )
 
 __all__ = [
@@ -233,7 +234,8 @@ def _simulate_sequential(u: NDArray[np.float64], kp: float, w_max: float | None,
 
 
 def simulate(commands: npt.ArrayLike, kp: float, kv: float, period: float,
-             w_max: float | None = None, *, check_finite: bool = True
+             w_max: float | None = None, *, initial_position: npt.ArrayLike | None = None,
+             check_finite: bool = True
              ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Simulate the drive over a whole command trajectory.
 
@@ -249,6 +251,9 @@ def simulate(commands: npt.ArrayLike, kp: float, kv: float, period: float,
     w_max : float or None, optional
         Control-input limit w_m [rad/s], > 0; ``None`` (default) disables
         saturation.
+    initial_position : array_like, shape (J,), optional
+        Where the drive is at rest before the first command [rad]; default
+        ``commands[0]`` (the robot starts where the commands start).
     check_finite : bool, optional
         See :func:`ff_common.validation.check_trajectory`.
 
@@ -261,7 +266,7 @@ def simulate(commands: npt.ArrayLike, kp: float, kv: float, period: float,
 
     Notes
     -----
-    Initial state at rest on ``commands[0]``.  With ``w_max=None`` the
+    Initial state at rest on ``initial_position``.  With ``w_max=None`` the
     unsaturated loop is linear and is evaluated with whole-array filters
     (:func:`closed_loop_tf`, deviation variables); it equals the sequential
     step to rounding (tested to 1e-12).  With saturation the recursion is
@@ -278,13 +283,14 @@ def simulate(commands: npt.ArrayLike, kp: float, kv: float, period: float,
     kp = check_positive('kp', kp)
     d = discretize_drive(kv, period)
     w_max = check_optional_positive('w_max', w_max)
+    y0 = (u[0].copy() if initial_position is None
+          else check_vector('initial_position', initial_position, u.shape[1]))
     if w_max is None:
         tf = closed_loop_tf(kp, kv, period)
-        du = u - u[0]
-        y = u[0] + signal.lfilter(tf.num_y, tf.den, du, axis=0)
+        du = u - y0
+        y = y0 + signal.lfilter(tf.num_y, tf.den, du, axis=0)
         y_dot = signal.lfilter(tf.num_v, tf.den, du, axis=0)
         w = kp * (u - y)
         return y, y_dot, w
-    y0 = u[0].copy()
     y, y_dot, w, _ = _simulate_sequential(u, kp, w_max, d, y0, np.zeros_like(y0))
     return y, y_dot, w

@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 from scipy import signal
 
 from ff_common.servo_model import closed_loop_tf
-from ff_common.validation import check_negative, check_positive, check_trajectory
+from ff_common.validation import check_negative, check_positive, check_trajectory, check_vector
 
 __all__ = [
     'Discretization',
@@ -196,12 +196,14 @@ def exact_check_sos(mu: float, kv: float, kp: float, period: float, *,
 
 def simulated_peak(taught: npt.ArrayLike, mu: float, kv: float, kp: float, period: float, *,
                    discretization: Discretization = 'zoh',
+                   initial_position: npt.ArrayLike | None = None,
                    check_finite: bool = True) -> NDArray[np.float64]:
     """Exact check: true peak |w| per joint over the whole trajectory, unsaturated.
 
     Runs the taught data through the implemented compensator and the servo
     model of DESIGN.md 2 without saturation (whole-array filters, deviation
-    variables, at rest on r[0]) and returns ``max_n |w[n]|`` per joint.
+    variables; the compensator at rest on r[0], the servo at rest on
+    ``initial_position``) and returns ``max_n |w[n]|`` per joint.
     Beyond the paper: eq. (19) predicts this peak from dr_m alone.
 
     Parameters
@@ -216,6 +218,10 @@ def simulated_peak(taught: npt.ArrayLike, mu: float, kv: float, kp: float, perio
         Sampling period [s], > 0.
     discretization : {'zoh', 'tustin'}, optional
         Compensator discretization, default ``'zoh'``.
+    initial_position : array_like, shape (J,), optional
+        The robot's actual position at the start [rad]; default r[0]. The
+        offset ``r[0] - initial_position`` enters the loop as a step at n = 0
+        (linear superposition of the loop's step response).
     check_finite : bool, optional
         See :func:`ff_common.validation.check_trajectory`.
 
@@ -227,9 +233,17 @@ def simulated_peak(taught: npt.ArrayLike, mu: float, kv: float, kp: float, perio
     r = check_trajectory('taught', taught, check_finite=check_finite)
     sos = exact_check_sos(mu, kv, kp, period, discretization=discretization)
     r0 = r[0]
+    offset = (None if initial_position is None
+              else r0 - check_vector('initial_position', initial_position, r.shape[1]))
+    loop = closed_loop_tf(kp, kv, period)
     zi = np.zeros((sos.shape[0], 2, r.shape[1]))
+    step_zi = np.zeros(2)
     peak = np.zeros(r.shape[1])
     for i in range(0, r.shape[0], _BLOCK):
         w, zi = signal.sosfilt(sos, np.subtract(r[i:i + _BLOCK], r0), axis=0, zi=zi)
+        if offset is not None:
+            step, step_zi = signal.lfilter(loop.num_w, loop.den, np.ones(w.shape[0]),
+                                           zi=step_zi)
+            w = w + step[:, None] * offset[None, :]
         np.maximum(peak, np.max(np.abs(w), axis=0), out=peak)
     return peak

@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any, Literal, get_args
 
+from ff_common.deadline import STALL_POLICIES, StallPolicy
 from ff_common.validation import check_positive
 
 from .compensator import Discretization
@@ -68,6 +69,37 @@ class CompensatorConfig:
     wait_for_subscribers : int
         Streaming waits until the command topic has at least this many
         matched subscriptions (0: do not wait).
+    feedback_timeout : float
+        ``joint_states`` older than this [s] is stale: nothing starts, and a
+        running stream ends with a controlled stop.
+    start_tolerance : float
+        Largest distance [rad] between the robot's position and r[0] on any
+        joint for a trajectory to start; beyond it the trajectory is refused
+        (or approached, see ``approach``).
+    approach : bool
+        Instead of refusing a start beyond ``start_tolerance``, prepend a
+        smooth approach from the actual position to r[0].
+    max_velocity, max_acceleration : float
+        Joint limits [rad/s], [rad/s^2] of the approach and of the controlled
+        stop.
+    path_tolerance : tuple of float
+        Largest |r - y| [rad] while streaming, one value for every joint or one
+        per joint (in the trajectory's joint order); 0 disables a joint, as in
+        a joint_trajectory_controller. Default 0.5 rad: above the worst
+        tracking error of the reference runs (0.33 rad, the saturating zoh
+        mu = -1500 row of Table I), so they pass, while a blocked joint of the
+        reference scenario (joint2 travels 0.76 rad) aborts. Cells should
+        tighten it to their own tracking error.
+    on_stall : {'shift', 'catch_up', 'abort'}
+        What the stream does after falling more than ``stall_budget`` behind
+        (:mod:`ff_common.deadline`).
+    stall_budget : float
+        Lateness [s] that counts as a stall.
+    max_samples : int
+        Largest accepted trajectory, in samples (default 10 min at 2 ms).
+    autostart : bool
+        Configure and activate the lifecycle node at start-up, so that
+        ``ros2 run ff_compensator node`` works alone.
     """
 
     kv: float = 150.0
@@ -85,6 +117,16 @@ class CompensatorConfig:
     start: StartMode = 'on_taught_data'
     start_delay: float = 0.2
     wait_for_subscribers: int = 0
+    feedback_timeout: float = 0.1
+    start_tolerance: float = 0.01
+    approach: bool = False
+    max_velocity: float = 1.0
+    max_acceleration: float = 1.5
+    path_tolerance: tuple[float, ...] = (0.5,)
+    on_stall: StallPolicy = 'shift'
+    stall_budget: float = 0.02
+    max_samples: int = 300_000
+    autostart: bool = True
 
     @property
     def mu_range(self) -> tuple[float, float] | None:
@@ -150,7 +192,31 @@ def problems(cfg: CompensatorConfig) -> list[str]:
             or not isinstance(cfg.wait_for_subscribers, int) or cfg.wait_for_subscribers < 0:
         out.append(f'wait_for_subscribers must be an integer >= 0, '
                    f'got {cfg.wait_for_subscribers!r}')
+    out += _cell_problems(cfg)
     return [p for p in out if p]
+
+
+def _cell_problems(cfg: CompensatorConfig) -> list[str | None]:
+    """The feedback, limits, stall and lifecycle fields (the cell contract, DESIGN.md 3)."""
+    out = [_positive(name, getattr(cfg, name))
+           for name in ('feedback_timeout', 'max_velocity', 'max_acceleration', 'stall_budget')]
+    if not (isinstance(cfg.start_tolerance, (int, float)) and math.isfinite(cfg.start_tolerance)
+            and cfg.start_tolerance >= 0):
+        out.append(f'start_tolerance must be a finite number >= 0 rad, '
+                   f'got {cfg.start_tolerance!r}')
+    tol = cfg.path_tolerance
+    if not tol or not all(isinstance(t, (int, float)) and not isinstance(t, bool)
+                          and math.isfinite(t) and t >= 0 for t in tol):
+        out.append(f'path_tolerance must be one or more finite numbers >= 0 rad '
+                   f'(0 disables a joint), got {list(tol)!r}')
+    out.append(_choice('on_stall', cfg.on_stall, STALL_POLICIES))
+    for name in ('approach', 'autostart'):
+        if not isinstance(getattr(cfg, name), bool):
+            out.append(f'{name} must be true or false, got {getattr(cfg, name)!r}')
+    if isinstance(cfg.max_samples, bool) or not isinstance(cfg.max_samples, int) \
+            or cfg.max_samples < 2:
+        out.append(f'max_samples must be an integer >= 2, got {cfg.max_samples!r}')
+    return out
 
 
 def validate(cfg: CompensatorConfig) -> CompensatorConfig:

@@ -547,6 +547,7 @@ def select_pole_exact(taught: npt.ArrayLike, w_max: float, kv: float, kp: float,
                       period: float, *, discretization: Discretization = 'zoh',
                       mu_range: tuple[float, float] | None = None, p: float = 1e-4,
                       xtol: float = 1e-6, maxiter: int = 100,
+                      initial_position: npt.ArrayLike | None = None,
                       check_finite: bool = True) -> PoleSelection:
     """Fastest mu whose *simulated* unsaturated peak |w| (max over joints) <= w_max.
 
@@ -577,6 +578,9 @@ def select_pole_exact(taught: npt.ArrayLike, w_max: float, kv: float, kp: float,
         Absolute tolerance on mu [1/s] (default 1e-6).
     maxiter : int, optional
         Bisection cap (default 100).
+    initial_position : array_like, shape (J,), optional
+        The robot's actual start position [rad] for the simulation (default
+        r[0]; see :func:`~ff_compensator.compensator.simulated_peak`).
     check_finite : bool, optional
         See :func:`ff_common.validation.check_trajectory`.
 
@@ -608,7 +612,7 @@ def select_pole_exact(taught: npt.ArrayLike, w_max: float, kv: float, kp: float,
 
     def g(mu: float) -> float:
         per_joint = simulated_peak(r, mu, kv, kp, period, discretization=discretization,
-                                   check_finite=False)
+                                   initial_position=initial_position, check_finite=False)
         peaks[mu] = per_joint
         peak = float(np.max(per_joint))
         evaluations.append((mu, peak))

@@ -4,9 +4,15 @@ This is what the compensator node does when a valid trajectory arrives, as a
 ROS-free function so that tests, the demo and the report share it:
 
 1. dr_m, its joint and sample (eq. 22 input);
-2. mu from the configured selection (paper eq. 19/22, exact, fixed or none);
-3. the exact check: the simulated unsaturated peak |w| per joint at that mu;
-4. u = compensate(r, mu) for the whole trajectory.
+2. mu from the configured selection (paper eq. 19/22, exact, fixed or none),
+   always on the taught data alone;
+3. the start state (when the robot's position is given): within
+   ``start_tolerance`` of r[0], or, with ``approach``, a smooth approach from
+   the actual position to r[0] prepended to the stream
+   (:mod:`ff_compensator.approach`); otherwise :class:`StartStateError`;
+4. the exact check from the actual start state: the simulated unsaturated
+   peak |w| per joint of the whole stream at that mu;
+5. u = compensate(stream, mu) for the whole stream.
 """
 
 from __future__ import annotations
@@ -16,17 +22,26 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 from ff_common.servo_model import simulate
 from ff_common.taught import TaughtData, max_differential_input
-from ff_common.validation import check_trajectory
+from ff_common.validation import check_trajectory, check_vector
 from numpy.typing import NDArray
 
+from .approach import approach_duration, approach_profile
 from .compensator import compensate, simulated_peak
 from .config import CompensatorConfig
+from .feedback import StartStateError, check_start
 from .pole_selection import (decay_horizon, peak_control_input, select_pole_exact,
                              select_pole_for_trajectory)
 
-__all__ = ['Source', 'Prepared', 'prepare', 'summary_rows', 'format_summary']
+__all__ = ['Source', 'Prepared', 'StartStateError', 'prepare', 'summary_rows',
+           'format_summary']
+
+#: An approach whose exact check exceeds w_max is made this much longer, at most
+#: _APPROACH_TRIES times.
+_APPROACH_STRETCH = 1.5
+_APPROACH_TRIES = 8
 
 #: How :func:`prepare` found mu (``'fixed'``: the ``pole`` parameter).
 Source = Literal['paper', 'exact', 'fixed', 'none']
@@ -66,10 +81,19 @@ class Prepared:
         Whether the solver met its tolerance.
     note : str
         Solver remarks (active range bound, monotonicity).
-    commands : ndarray, shape (N, J)
-        The modified taught data u[n] in rad.
+    commands : ndarray, shape (M + N, J)
+        The modified taught data u[n] in rad: the approach's M samples (if
+        any), then the taught data's N.
     compute_time : float
         Wall time of the preparation in s.
+    reference : ndarray, shape (M + N, J)
+        The taught-domain stream the commands were computed from, row for row
+        (the approach, then r): what the path tolerance compares the robot with.
+    start : ndarray, shape (J,), or None
+        The robot's position the exact check started from [rad]; None: at
+        rest on r[0] (offline use).
+    approach_samples : int
+        M, samples of the approach (0: none).
     """
 
     taught: TaughtData
@@ -87,6 +111,9 @@ class Prepared:
     note: str
     commands: NDArray[np.float64]
     compute_time: float
+    reference: NDArray[np.float64]
+    start: NDArray[np.float64] | None = None
+    approach_samples: int = 0
 
     @property
     def within_limit(self) -> bool:
@@ -94,13 +121,64 @@ class Prepared:
         return bool(np.all(self.simulated_peak <= self.config.w_max))
 
 
-def _uncompensated_peak(r: NDArray[np.float64], cfg: CompensatorConfig) -> NDArray[np.float64]:
-    _, _, w = simulate(r, cfg.kp, cfg.kv, cfg.period, check_finite=False)
-    peak: NDArray[np.float64] = np.max(np.abs(w), axis=0)
-    return peak
+def _select(r: NDArray[np.float64], cfg: CompensatorConfig,
+            start: NDArray[np.float64] | None
+            ) -> tuple[float | None, Source, int, bool, str]:
+    """mu, its source, iterations, convergence and note, from the taught data alone."""
+    if cfg.pole != 0.0:
+        return float(cfg.pole), 'fixed', 0, True, ''
+    if cfg.selection == 'none':
+        return None, 'none', 0, True, ''
+    if cfg.selection == 'exact':
+        res = select_pole_exact(r, cfg.w_max, cfg.kv, cfg.kp, cfg.period,
+                                discretization=cfg.discretization, mu_range=cfg.mu_range,
+                                initial_position=start, check_finite=False)
+        return float(res.mu), 'exact', res.iterations, res.converged, res.note
+    res = select_pole_for_trajectory(r, cfg.w_max, cfg.kv, cfg.period, cfg.p,
+                                     method='newton', mu_range=cfg.mu_range,
+                                     check_finite=False)
+    return float(res.mu), 'paper', res.iterations, res.converged, res.note
 
 
-def prepare(taught: TaughtData, cfg: CompensatorConfig) -> Prepared:
+def _stream(reference: NDArray[np.float64], mu: float | None, cfg: CompensatorConfig,
+            start: NDArray[np.float64] | None
+            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Commands u for the taught-domain ``reference`` and their exact-check peak per joint."""
+    if mu is None:
+        u = np.array(reference, dtype=float, copy=True)
+        _, _, w = simulate(u, cfg.kp, cfg.kv, cfg.period, initial_position=start,
+                           check_finite=False)
+        peak: NDArray[np.float64] = np.max(np.abs(w), axis=0)
+        return u, peak
+    u = compensate(reference, mu, cfg.kv, cfg.kp, cfg.period,
+                   discretization=cfg.discretization, check_finite=False)
+    peak = simulated_peak(reference, mu, cfg.kv, cfg.kp, cfg.period,
+                          discretization=cfg.discretization, initial_position=start,
+                          check_finite=False)
+    return u, peak
+
+
+def _approach_stream(r: NDArray[np.float64], mu: float | None, cfg: CompensatorConfig,
+                     start: NDArray[np.float64]
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int]:
+    """(reference, commands, peak, M): the shortest approach whose exact check fits w_max."""
+    duration = approach_duration(start, r[0], cfg.max_velocity, cfg.max_acceleration)
+    peak = np.zeros(r.shape[1])
+    for _ in range(_APPROACH_TRIES):
+        approach = approach_profile(start, r[0], cfg.period, duration)[:-1]
+        reference = np.vstack([approach, r])
+        u, peak = _stream(reference, mu, cfg, start)
+        if np.all(peak <= cfg.w_max):
+            return reference, u, peak, approach.shape[0]
+        duration *= _APPROACH_STRETCH
+    message = (f'approach from {start.tolist()} rad to r[0] = {r[0].tolist()} rad: even over '
+               f'{duration / _APPROACH_STRETCH:.3f} s the exact check gives a peak |w| of '
+               f'{float(np.max(peak)):.4f} rad/s, above w_max = {cfg.w_max:g} rad/s')
+    raise StartStateError(message)
+
+
+def prepare(taught: TaughtData, cfg: CompensatorConfig, *,
+            start: npt.ArrayLike | None = None) -> Prepared:
     """Select mu for ``taught`` under ``cfg`` and compute the command stream.
 
     The taught array is checked once, here; every core function it calls
@@ -112,6 +190,11 @@ def prepare(taught: TaughtData, cfg: CompensatorConfig) -> Prepared:
         Taught data (see :func:`ff_common.taught.from_joint_trajectory`).
     cfg : CompensatorConfig
         A validated configuration; ``cfg.period`` must equal ``taught.period``.
+    start : array_like, shape (J,), optional
+        The robot's actual position [rad], in ``taught.joint_names`` order.
+        Given, it must lie within ``cfg.start_tolerance`` of r[0] (or, with
+        ``cfg.approach``, an approach is prepended), and the exact check
+        starts from it. None (offline use): the robot is taken at rest on r[0].
 
     Returns
     -------
@@ -119,6 +202,9 @@ def prepare(taught: TaughtData, cfg: CompensatorConfig) -> Prepared:
 
     Raises
     ------
+    StartStateError
+        The robot is too far from r[0] (naming the joint, the actual and the
+        expected position), or no approach keeps |w| within w_max.
     ValueError
         From the core on bad numbers;
         :class:`~ff_compensator.pole_selection.InfeasibleTrajectoryError` when no
@@ -129,42 +215,27 @@ def prepare(taught: TaughtData, cfg: CompensatorConfig) -> Prepared:
         raise ValueError(msg)
     t0 = time.perf_counter()
     r = check_trajectory('taught.positions', taught.positions)
+    y0 = None if start is None else check_vector('start', start, r.shape[1])
+    far = y0 is not None and bool(np.any(np.abs(y0 - r[0]) > cfg.start_tolerance))
+    if far and not cfg.approach:
+        assert y0 is not None
+        check_start(y0, r[0], taught.joint_names, cfg.start_tolerance)
     eta = decay_horizon(cfg.kv, cfg.period, cfg.p)
     dr = max_differential_input(r, check_finite=False)
-    source: Source
-    iterations, converged, note = 0, True, ''
-    if cfg.selection == 'none' and cfg.pole == 0.0:
-        mu, source, predicted = None, 'none', None
-        u = np.array(r, dtype=float, copy=True)
-        sim = _uncompensated_peak(r, cfg)
+    mu, source, iterations, converged, note = _select(r, cfg, None if far else y0)
+    if far:
+        assert y0 is not None
+        reference, u, sim, m = _approach_stream(r, mu, cfg, y0)
     else:
-        if cfg.pole != 0.0:
-            mu, source = float(cfg.pole), 'fixed'
-            sim = simulated_peak(r, mu, cfg.kv, cfg.kp, cfg.period,
-                                 discretization=cfg.discretization, check_finite=False)
-        elif cfg.selection == 'exact':
-            res = select_pole_exact(r, cfg.w_max, cfg.kv, cfg.kp, cfg.period,
-                                    discretization=cfg.discretization,
-                                    mu_range=cfg.mu_range, check_finite=False)
-            mu, source = float(res.mu), 'exact'
-            sim = np.asarray(res.simulated_peak, dtype=float)
-            iterations, converged, note = res.iterations, res.converged, res.note
-        else:
-            res = select_pole_for_trajectory(r, cfg.w_max, cfg.kv, cfg.period, cfg.p,
-                                             method='newton', mu_range=cfg.mu_range,
-                                             check_finite=False)
-            mu, source = float(res.mu), 'paper'
-            iterations, converged, note = res.iterations, res.converged, res.note
-            sim = simulated_peak(r, mu, cfg.kv, cfg.kp, cfg.period,
-                                 discretization=cfg.discretization, check_finite=False)
-        predicted = float(peak_control_input(mu, dr.value, cfg.kv, cfg.period, eta))
-        u = compensate(r, mu, cfg.kv, cfg.kp, cfg.period, discretization=cfg.discretization,
-                       check_finite=False)
+        (u, sim), reference, m = _stream(r, mu, cfg, y0), r, 0
+    predicted = (None if mu is None
+                 else float(peak_control_input(mu, dr.value, cfg.kv, cfg.period, eta)))
     return Prepared(taught=taught, config=cfg, mu=mu, source=source, eta=eta,
                     dr_max=float(dr.value), dr_joint=int(dr.joint), dr_sample=int(dr.sample),
                     predicted_peak=predicted, simulated_peak=np.asarray(sim, dtype=float),
                     iterations=int(iterations), converged=bool(converged), note=note or '',
-                    commands=u, compute_time=time.perf_counter() - t0)
+                    commands=u, compute_time=time.perf_counter() - t0, reference=reference,
+                    start=y0, approach_samples=m)
 
 
 def summary_rows(prep: Prepared) -> list[tuple[str, str]]:
@@ -195,6 +266,13 @@ def summary_rows(prep: Prepared) -> list[tuple[str, str]]:
     ]
     if prep.note:
         rows.append(('note', prep.note))
+    if prep.start is not None:
+        gap = np.abs(prep.start - prep.taught.positions[0])
+        start = (f'{float(np.max(gap)):.6f} rad from r[0] at most '
+                 f'(start_tolerance {cfg.start_tolerance:g} rad)')
+        approach = (f'{prep.approach_samples} samples ({prep.approach_samples * cfg.period:.3f} s)'
+                    if prep.approach_samples else 'none')
+        rows += [('start state', start), ('approach', approach)]
     return rows
 
 
