@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -25,7 +26,8 @@ class Graph:
 
     def __init__(self) -> None:
         self.context = rclpy.Context()
-        rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        rclpy.init(context=self.context,
+                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         # Single-threaded on purpose: with rclpy 7.1 (Jazzy) a MultiThreadedExecutor
         # spun with spin_once() sometimes stops servicing a subscription under a burst
         # of messages (seen here: 31 of 300 delivered); the nodes' own main() uses
@@ -73,7 +75,8 @@ def wait_matched(*pairs: tuple[Any, Any], settle: float = 0.3) -> None:
     """Wait until each (publisher, subscription) pair sees the other, then let the
     reliable handshake settle: samples sent to a half-matched reader can be lost."""
     for pub, sub in pairs:
-        wait_for(lambda: pub.get_subscription_count() >= 1 and sub.get_publisher_count() >= 1,
+        wait_for(lambda pub=pub, sub=sub: (pub.get_subscription_count() >= 1
+                                           and sub.get_publisher_count() >= 1),
                  what=f'{pub.topic_name} matched')
     time.sleep(settle)
 

@@ -10,6 +10,7 @@ from ff_compensator.synthetic import triangular_profile
 from ff_compensator.compensator import compensate, compensator_tf, simulated_peak
 from ff_compensator.evaluation import saturated_samples, tracking_error
 from ff_common.servo_model import simulate
+from reference_models import compensate_reference, control_input_reference, simulate_plain
 
 KV, KP, T, W_M = 150.0, 37.5, 0.002, 0.7
 M_FINE = 50          # sub-steps per period of the independent continuous simulations
@@ -173,27 +174,53 @@ def test_unsaturated_tracking_of_desired_response(mu, discretization):
     assert np.all(err <= bound)
 
 
-def test_zoh_vs_tustin_numbers():
-    """DESIGN.md 2: zoh vs tustin at mu = -165 and -1500 (the numbers in docs/models.md).
+@pytest.mark.parametrize('mu', [-165.0, -1500.0])
+@pytest.mark.parametrize('discretization, method', [('zoh', 'zoh'), ('tustin', 'bilinear')])
+def test_simulated_peak_matches_reference_loop(mu, discretization, method):
+    """Exact check (DESIGN.md 2) against an independent r -> w: the numbers in docs/models.md.
 
-    zoh feeds the step spike mu^2/(Kp Kv) dr into u, so at -1500 it saturates w
-    hard; tustin does not.  Synthetic profile, w_m = 0.7 rad/s, unsaturated peaks.
+    Reference (tests/core/reference_models.py): F(s) of eq. (2) discretized by
+    scipy.signal.cont2discrete, then the sampled loop of DESIGN.md 2
+    (w = Kp (u - y), exact ZOH of y'' = Kv (w - y') by scipy.linalg.expm) as a
+    state-space system run by scipy.signal.dlsim.  rtol 1e-10 (the measured
+    difference is below 3e-12; -1500 is the worst-conditioned case).
     """
     r = triangular_profile()
-    peaks = {(mu, d): simulated_peak(r, mu, KV, KP, T, discretization=d)
-             for mu in (-165.0, -1500.0) for d in ('zoh', 'tustin')}
-    np.testing.assert_allclose(peaks[-165.0, 'zoh'], [0.3537, 0.5895, 0.2063], atol=1e-4)
-    np.testing.assert_allclose(peaks[-165.0, 'tustin'], [0.3502, 0.5837, 0.2043], atol=1e-4)
-    np.testing.assert_allclose(peaks[-1500.0, 'zoh'], [0.9837, 1.6394, 0.5738], atol=1e-4)
-    np.testing.assert_allclose(peaks[-1500.0, 'tustin'], [0.3580, 0.5967, 0.2088], atol=1e-4)
-    u_z = compensate(r, -1500.0, KV, KP, T, discretization='zoh')
-    u_t = compensate(r, -1500.0, KV, KP, T, discretization='tustin')
-    _, _, w_z = simulate(u_z, KP, KV, T, W_M)
-    _, _, w_t = simulate(u_t, KP, KV, T, W_M)
-    assert saturated_samples(w_z, W_M).tolist() == [181, 389, 0]
-    assert saturated_samples(w_t, W_M).tolist() == [0, 0, 0]
-    y_z = simulate(u_z, KP, KV, T, W_M)[0]
-    y_t = simulate(u_t, KP, KV, T, W_M)[0]
+    want = np.abs(control_input_reference(r, mu, KV, KP, T, method)).max(axis=0)
+    got = simulated_peak(r, mu, KV, KP, T, discretization=discretization)
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=0.0)
+
+
+def test_zoh_vs_tustin_saturation():
+    """DESIGN.md 2: zoh vs tustin at mu = -1500, saturated servo (w_m = 0.7 rad/s).
+
+    zoh feeds the step spike mu^2/(Kp Kv) dr into u, so at -1500 it saturates w
+    hard; tustin does not.  The saturated-sample counts are compared with a
+    plain per-sample loop of DESIGN.md 2 (w = clip(Kp (u - y)), exact ZOH by
+    expm) driven by the cont2discrete compensator of eq. (2): exactly equal.
+    Synthetic profile (dr_m on joint 2, the third joint scaled by 0.35).
+    """
+    r = triangular_profile()
+    counts = {}
+    for d, method in (('zoh', 'zoh'), ('tustin', 'bilinear')):
+        u = compensate(r, -1500.0, KV, KP, T, discretization=d)
+        u_ref = compensate_reference(r, -1500.0, KV, KP, T, method)
+        np.testing.assert_allclose(u, u_ref, rtol=0.0, atol=1e-11)
+        _, _, w = simulate(u, KP, KV, T, W_M)
+        _, _, w_ref, clipped = simulate_plain(u_ref, KP, KV, T, W_M)
+        np.testing.assert_allclose(w, w_ref, rtol=0.0, atol=2e-10)   # Kp * 1.6e-12 of u
+        counts[d] = saturated_samples(w, W_M)
+        np.testing.assert_array_equal(counts[d], clipped.sum(axis=0))
+    # the qualitative claim of DESIGN.md 2: unsaturated peak above w_m for zoh
+    # on the two large joints (reference loop), below it everywhere for tustin
+    peak_zoh = np.abs(control_input_reference(r, -1500.0, KV, KP, T, 'zoh')).max(axis=0)
+    peak_tustin = np.abs(control_input_reference(r, -1500.0, KV, KP, T, 'bilinear')).max(axis=0)
+    assert np.all(peak_zoh[:2] > W_M) and peak_zoh[2] < W_M
+    assert np.all(peak_tustin < W_M)
+    assert np.all(counts['zoh'][:2] > 0) and counts['zoh'][2] == 0
+    assert counts['tustin'].tolist() == [0, 0, 0]
+    y_z = simulate(compensate(r, -1500.0, KV, KP, T), KP, KV, T, W_M)[0]
+    y_t = simulate(compensate(r, -1500.0, KV, KP, T, discretization='tustin'), KP, KV, T, W_M)[0]
     assert tracking_error(r, y_z).max[1] > 100 * tracking_error(r, y_t).max[1]
 
 

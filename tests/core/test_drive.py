@@ -9,9 +9,9 @@ from scipy import linalg, signal
 from ff_compensator.synthetic import triangular_profile
 from ff_compensator.compensator import compensate
 from ff_compensator.evaluation import saturated_samples
-from ff_common import servo_model
 from ff_common.servo_model import closed_loop_tf, discretize_drive, simulate
 from servo_sim.drive import Drive
+from reference_models import drive_matrices, simulate_plain
 
 KV, KP, T, W_M = 150.0, 37.5, 0.002, 0.7
 
@@ -62,16 +62,37 @@ def test_initial_state_and_conventions():
     assert y.shape == y_dot.shape == w.shape == u.shape
 
 
-def test_unsaturated_fast_path_equals_sequential_step():
-    """w_max=None: the lfilter fast path equals the shared step kernel within 1e-12."""
+@pytest.mark.parametrize('w_max', [None, W_M])
+def test_simulate_equals_plain_per_sample_loop(w_max):
+    """DESIGN.md 2, sample by sample: simulate equals a plain Python loop within 1e-12.
+
+    Reference (tests/core/reference_models.py): w = clip(Kp (u - y), +-w_m),
+    then x <- Ad x + Bd w with (Ad, Bd) from scipy.linalg.expm, at rest on
+    u[0].  Covers the whole-array lfilter path (w_max=None) and the
+    sequential saturated path.
+    """
     u = random_commands(n=5000)
-    y, y_dot, w = simulate(u, KP, KV, T)
-    d = discretize_drive(KV, T)
-    ys, vs, ws, sat = servo_model._simulate_sequential(u, KP, None, d, u[0].copy(), np.zeros(u.shape[1]))
+    y, y_dot, w = simulate(u, KP, KV, T, w_max)
+    ys, vs, ws, clipped = simulate_plain(u, KP, KV, T, w_max)
     np.testing.assert_allclose(y, ys, rtol=0, atol=1e-12)
     np.testing.assert_allclose(y_dot, vs, rtol=0, atol=1e-12)
     np.testing.assert_allclose(w, ws, rtol=0, atol=1e-12)
-    assert not sat.any()
+    if w_max is None:
+        assert not clipped.any()
+    else:
+        assert clipped.any()
+        np.testing.assert_array_equal(saturated_samples(w, w_max), clipped.sum(axis=0))
+
+
+def test_closed_loop_denominator_is_characteristic_polynomial():
+    """closed_loop_tf's den = det(z I - (Ad - Kp Bd [1 0])) (DESIGN.md 2), rtol 1e-13.
+
+    (Ad, Bd) from scipy.linalg.expm; w = Kp (u - y) closes the loop.  The
+    polynomial, not its roots: the loop has a near-double pole at -Kv/2.
+    """
+    ad, bd = drive_matrices(KV, T)
+    char = np.poly(ad - KP * np.outer(bd, [1.0, 0.0]))
+    np.testing.assert_allclose(closed_loop_tf(KP, KV, T).den, char, rtol=1e-13)
 
 
 def test_closed_loop_dc_gain_and_strict_properness():
@@ -103,7 +124,11 @@ def test_saturation_never_exceeded(seed):
 
 
 def test_drive_lockstep_equals_simulate():
-    """One Drive.step per sample reproduces simulate bit for bit (same kernel), counts agree."""
+    """One Drive.step per sample reproduces simulate bit for bit (same kernel), counts agree.
+
+    The saturation counts are those of a plain per-sample loop of DESIGN.md 2
+    (tests/core/reference_models.py: clip active), not a recorded snapshot.
+    """
     u = compensate(triangular_profile(), -1500.0, KV, KP, T)
     y, y_dot, w = simulate(u, KP, KV, T, W_M)
     drive = Drive(KP, KV, T, W_M, u[0])
@@ -115,7 +140,9 @@ def test_drive_lockstep_equals_simulate():
     np.testing.assert_array_equal(drive.saturated_counts, sat.sum(axis=0))
     np.testing.assert_array_equal(drive.saturated_counts, saturated_samples(w, W_M))
     assert drive.steps == u.shape[0]
-    assert drive.saturated_counts.tolist() == [181, 389, 0]
+    _, _, _, clipped = simulate_plain(u, KP, KV, T, W_M)
+    np.testing.assert_array_equal(drive.saturated_counts, clipped.sum(axis=0))
+    assert np.all(drive.saturated_counts[:2] > 0)       # zoh at -1500 saturates (DESIGN.md 2)
 
 
 def test_drive_state_and_reset():
@@ -151,7 +178,8 @@ def test_drive_bad_input(args, match):
 def test_drive_step_bad_command():
     """Drive.step rejects a command of the wrong size or with NaN/inf."""
     drive = Drive(KP, KV, T, W_M, [0.0, 0.0])
-    with pytest.raises(ValueError, match=r'command must be a 1-D array of shape \(2,\), got shape \(3,\)'):
+    with pytest.raises(ValueError,
+                       match=r'command must be a 1-D array of shape \(2,\), got shape \(3,\)'):
         drive.step([0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match=r'command must contain only finite numbers, got inf'):
         drive.step([0.0, np.inf])

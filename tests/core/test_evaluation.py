@@ -75,11 +75,13 @@ def test_cartesian_error_lagging_line():
 def test_bad_input():
     """Mismatched shapes, bad windows, fk of the wrong shape -> ValueError naming the argument."""
     r = np.zeros((5, 3))
-    with pytest.raises(ValueError, match=r'actual must have the shape of reference \(5, 3\), got \(5, 2\)'):
+    with pytest.raises(ValueError,
+                       match=r'actual must have the shape of reference \(5, 3\), got \(5, 2\)'):
         tracking_error(r, np.zeros((5, 2)))
     with pytest.raises(ValueError, match=r'window must be \(start, stop\) sample indices'):
         tracking_error(r, r, window=(3, 2))
-    with pytest.raises(ValueError, match=r'fk\(reference\) must return finite positions of shape \(5, 3\)'):
+    with pytest.raises(ValueError,
+                       match=r'fk\(reference\) must return finite positions of shape \(5, 3\)'):
         cartesian_error(r, r, lambda q: q[:, :2])
     with pytest.raises(ValueError, match=r'w_max must be a finite number > 0, got -1'):
         saturated_samples(r, -1)

@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
+from scipy import optimize
 
-from ff_compensator import pole_selection as ps
 from ff_compensator.synthetic import triangular_profile
 from ff_compensator.compensator import simulated_peak
 from ff_common.taught import max_differential_input
+from reference_models import control_input_reference
 from ff_compensator.pole_selection import (
     InfeasibleTrajectoryError,
     decay_horizon,
@@ -63,10 +63,13 @@ def test_eq19_equals_sum18_on_grid(eta):
 
 
 def test_scalar_kernel_equals_vectorized():
-    """The solvers' math-module eq. (19) equals the vectorized public one (rtol 1e-14)."""
+    """Eq. (19) for a scalar mu (the solvers' math-module kernel) equals the array path.
+
+    rtol 1e-14 over [-3000, -0.5], both branches (closed form and sum (18)).
+    """
     mus = np.linspace(-3000.0, -0.5, 401)
     vec = peak_control_input(mus, DR_M, KV, T, 62)
-    scal = np.array([ps._peak_scalar(float(m), DR_M, KV, T, 62) for m in mus])
+    scal = np.array([peak_control_input(float(m), DR_M, KV, T, 62) for m in mus])
     np.testing.assert_allclose(scal, vec, rtol=1e-14, atol=0.0)
     assert isinstance(peak_control_input(-165.0, DR_M, KV, T, 62), float)
     assert peak_control_input(np.array([[-165.0]]), DR_M, KV, T, 62).shape == (1, 1)
@@ -121,10 +124,11 @@ def test_select_pole_bisection_agrees_with_newton():
 def test_selected_mu_is_feasible_and_fastest(method, dr):
     """Eq. (22): peak(mu) <= w_m exactly (never above by rounding) and peak(mu - 1e-7) > w_m."""
     sel = select_pole(dr, W_M, KV, T, P, method=method)
-    assert ps._peak_scalar(sel.mu, dr, KV, T, 62) <= W_M
+    assert peak_control_input(sel.mu, dr, KV, T, 62) <= W_M
+    assert sum18(sel.mu, dr, KV, T, 62) <= W_M * (1.0 + 1e-13)
     assert sel.predicted_peak <= W_M
     if 'range bound' not in sel.note:
-        assert ps._peak_scalar(sel.mu - 1e-7, dr, KV, T, 62) > W_M
+        assert peak_control_input(sel.mu - 1e-7, dr, KV, T, 62) > W_M
         assert sel.converged
 
 
@@ -142,23 +146,26 @@ def test_select_pole_custom_range_and_start():
 
 
 def test_infeasible_trajectory_error():
-    """Bad input (issue 2): no pole keeps eq. (19) within w_m -> own error type with dr_m, w_m, peak."""
+    """Bad input (issue 2): no pole keeps eq. (19) within w_m -> own error type.
+
+    The error carries dr_m, w_m and the peak.
+    """
     peak_slowest = peak_control_input(-75.0, 0.072, KV, T, 62)
-    with pytest.raises(InfeasibleTrajectoryError, match=r'dr_m=0\.072 rad.*mu=-75.*w_max=0\.7') as info:
+    with pytest.raises(InfeasibleTrajectoryError,
+                       match=r'dr_m=0\.072 rad.*mu=-75.*w_max=0\.7') as info:
         select_pole(0.072, W_M, KV, T, P)
     assert isinstance(info.value, ValueError)
     assert f'{peak_slowest:.6g} rad/s' in str(info.value)
     assert info.value.peak == pytest.approx(peak_slowest)
 
 
-def test_select_pole_speed():
-    """Issue 2, speed: select_pole well under a millisecond (median of 300 calls)."""
-    times = []
-    for _ in range(300):
-        t0 = time.perf_counter()
-        select_pole(DR_M, W_M, KV, T, P)
-        times.append(time.perf_counter() - t0)
-    assert np.median(times) < 2e-4
+def test_select_pole_is_deterministic():
+    """Repeated selections give the same pole bit for bit (speed: bench/bench_core.py)."""
+    first = select_pole(DR_M, W_M, KV, T, P)
+    for _ in range(20):
+        again = select_pole(DR_M, W_M, KV, T, P)
+        assert (again.mu, again.iterations, again.evaluations) == (
+            first.mu, first.iterations, first.evaluations)
 
 
 # --- from taught data ---------------------------------------------------------
@@ -200,8 +207,8 @@ def test_select_pole_exact(discretization):
     assert sel.method == 'exact' and sel.converged and sel.discretization == discretization
     assert sel.monotonic is True
     assert np.max(sel.simulated_peak) <= W_M
-    np.testing.assert_array_equal(sel.simulated_peak,
-                                  simulated_peak(r, sel.mu, KV, KP, T, discretization=discretization))
+    np.testing.assert_array_equal(
+        sel.simulated_peak, simulated_peak(r, sel.mu, KV, KP, T, discretization=discretization))
     assert sel.predicted_peak == pytest.approx(peak_control_input(sel.mu, sel.dr_max, KV, T, 62),
                                                rel=1e-14)
     assert sel.dr_joint == 1 and sel.eta == 62
@@ -213,30 +220,67 @@ def test_select_pole_exact(discretization):
 def test_select_pole_exact_zoh_numbers():
     """Exact check, zoh: the sampled servo model allows a faster pole than eq. (19) predicts.
 
-    Numbers quoted in docs/models.md (synthetic profile): mu ~ -555.4, peak on joint 2.
+    The mu quoted in docs/models.md (synthetic profile, about -555.4) against an
+    independent root: scipy.optimize.brentq (xtol 1e-10) of max|w| - w_m, with w
+    from tests/core/reference_models.py (F of eq. (2) by cont2discrete, the loop
+    of DESIGN.md 2 by expm + dlsim).  select_pole_exact bisects to xtol = 1e-6
+    and returns the feasible (slower) end, so 0 <= mu - root <= 1e-6 (plus the
+    1e-12-relative difference of the two implementations).
     """
     r = triangular_profile()
     sel = select_pole_exact(r, W_M, KV, KP, T)
-    assert sel.mu == pytest.approx(-555.377, abs=1e-3)
+
+    def excess(mu: float) -> float:
+        return float(np.abs(control_input_reference(r, mu, KV, KP, T)).max()) - W_M
+
+    root = optimize.brentq(excess, -1500.0, -75.0, xtol=1e-10, rtol=1e-15)
+    assert -1e-8 <= sel.mu - root <= 1e-6 + 1e-8
+    assert excess(sel.mu) <= 1e-12
     assert int(np.argmax(sel.simulated_peak)) == 1
     assert sel.predicted_peak > W_M          # eq. (19) is conservative here
 
 
 def test_select_pole_exact_infeasible():
-    """Exact mode: infeasible at the slowest pole -> InfeasibleTrajectoryError with the simulated peak."""
+    """Exact mode: infeasible at the slowest pole -> InfeasibleTrajectoryError, simulated peak."""
     r = triangular_profile(dr_max=3e-3)
-    with pytest.raises(InfeasibleTrajectoryError, match=r'simulated peak control input of .* rad/s'
-                                                        r' \(zoh\) at the slowest allowed pole mu=-75'):
+    with pytest.raises(InfeasibleTrajectoryError,
+                       match=(r'simulated peak control input of .* rad/s'
+                              r' \(zoh\) at the slowest allowed pole mu=-75')):
         select_pole_exact(r, W_M, KV, KP, T)
 
 
-def test_monotonic_check_reports_failure():
-    """The monotonicity check names the poles where the peak decreases with |mu|."""
-    ok, note = ps._monotonic_check([(-100.0, 0.5), (-200.0, 0.4), (-300.0, 0.9)])
-    assert ok is False
-    assert 'peak(-200)=0.4 < peak(-100)=0.5' in note
-    assert ps._monotonic_check([(-100.0, 0.5), (-200.0, 0.6)]) == (True, '')
-    assert ps._monotonic_check([(-100.0, 0.5)]) == (None, '')
+def test_exact_selection_reports_non_monotonic_peak():
+    """PoleSelection.monotonic / note name the poles where the peak decreases with |mu|.
+
+    A real case, through the public API: with 'tustin' the simulated peak of the
+    synthetic profile is not monotonic for fast poles (bilinear poles
+    (2/T + mu)/(2/T - mu) < 0 for mu < -2/T = -1000 1/s, a ringing compensator):
+    the reference loop of tests/core/reference_models.py gives a smaller peak at
+    -4000 than at -2037.5.  With w_m just below the peak at -4000, the bisection
+    over (-4000, -75) evaluates both ends and the midpoint -2037.5, and reports
+    the pair.  Monotonic runs report ``monotonic=True`` and no note.
+    """
+    r = triangular_profile()
+
+    def ref_peak(mu: float) -> float:
+        return float(np.abs(control_input_reference(r, mu, KV, KP, T, 'bilinear')).max())
+
+    assert ref_peak(-4000.0) < ref_peak(-2037.5)           # the effect, independently
+    w_max = ref_peak(-4000.0) - 1e-4                      # -4000 just infeasible
+    sel = select_pole_exact(r, w_max, KV, KP, T, discretization='tustin',
+                            mu_range=(-4000.0, -75.0))
+    assert sel.monotonic is False
+    assert sel.evaluations[:3] == (
+        (-75.0, pytest.approx(ref_peak(-75.0), rel=1e-10)),
+        (-4000.0, pytest.approx(ref_peak(-4000.0), rel=1e-10)),
+        (-2037.5, pytest.approx(ref_peak(-2037.5), rel=1e-10)))
+    assert 'peak not monotonic in |mu| between evaluated poles' in sel.note
+    assert (f'peak(-4000)={sel.evaluations[1][1]:.9g} < '
+            f'peak(-2037.5)={sel.evaluations[2][1]:.9g}') in sel.note
+    assert 'the selected mu may not be the fastest feasible one' in sel.note
+    assert ref_peak(sel.mu) <= w_max * (1.0 + 1e-12)      # still feasible
+    ok = select_pole(DR_M, W_M, KV, T, P)
+    assert ok.monotonic is True and ok.note == ''
 
 
 # --- bad input ------------------------------------------------------------------
@@ -290,7 +334,8 @@ def test_decay_horizon_bad_input():
 
 def test_select_pole_exact_bad_input():
     """Exact mode validates the trajectory and discretization."""
-    with pytest.raises(ValueError, match=r"discretization must be one of \('zoh', 'tustin'\), got 'euler'"):
+    with pytest.raises(ValueError,
+                       match=r"discretization must be one of \('zoh', 'tustin'\), got 'euler'"):
         select_pole_exact(triangular_profile(), W_M, KV, KP, T, discretization='euler')
     with pytest.raises(ValueError, match=r'taught must have at least 2 samples'):
         select_pole_exact(np.zeros((1, 3)), W_M, KV, KP, T)

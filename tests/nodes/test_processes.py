@@ -30,7 +30,7 @@ QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 def processes():
     try:
         executable('ff_compensator', 'node')
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         pytest.skip(f'workspace not built/sourced: {exc}')
     procs: list[subprocess.Popen] = []
 
