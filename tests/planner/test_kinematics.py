@@ -41,12 +41,14 @@ def test_closed_forms():
     # Stretched horizontal arm along +x; upper arm vertical, forearm horizontal.
     g = ArmGeometry(shoulder_height=0.2, upper_arm=0.25, forearm=0.35)
     np.testing.assert_allclose(forward([0.0, 0.0, 0.0], g), [0.6, 0.0, 0.2], atol=1e-15)
-    np.testing.assert_allclose(forward([np.pi / 2, np.pi / 2, -np.pi / 2], g), [0.0, 0.35, 0.45], atol=1e-15)
-    np.testing.assert_allclose(inverse([0.0, 0.35, 0.45], g), [np.pi / 2, np.pi / 2, -np.pi / 2], atol=1e-12)
+    q = [np.pi / 2, np.pi / 2, -np.pi / 2]
+    np.testing.assert_allclose(forward(q, g), [0.0, 0.35, 0.45], atol=1e-15)
+    np.testing.assert_allclose(inverse([0.0, 0.35, 0.45], g), q, atol=1e-12)
     # det J = -a2 a3 sin(q3) rho
     q = np.array([0.3, 0.7, -1.1])
     rho = 0.25 * np.cos(0.7) + 0.35 * np.cos(0.7 - 1.1)
-    assert np.linalg.det(jacobian(q, g)) == pytest.approx(-0.25 * 0.35 * np.sin(-1.1) * rho, rel=1e-12)
+    expected = -0.25 * 0.35 * np.sin(-1.1) * rho
+    assert np.linalg.det(jacobian(q, g)) == pytest.approx(expected, rel=1e-12)
 
 
 def test_jacobian_matches_finite_differences():
@@ -89,7 +91,8 @@ def test_single_row_shapes():
 
 def test_unreachable_point_is_named_by_index_and_coordinates():
     pts = np.array([[0.35, 0.0, 0.1], [0.9, 0.0, 0.2]])
-    with pytest.raises(UnreachableError, match=r'point 1 at \(0\.9, 0, 0\.2\) m is unreachable') as info:
+    match = r'point 1 at \(0\.9, 0, 0\.2\) m is unreachable'
+    with pytest.raises(UnreachableError, match=match) as info:
         inverse(pts, GEOMETRY)
     assert info.value.index == 1
     assert info.value.point == (0.9, 0.0, 0.2)

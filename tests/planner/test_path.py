@@ -21,7 +21,8 @@ def circle_fit(points):
     uv = (points - c) @ vt[:2].T
     a = np.column_stack([2 * uv, np.ones(len(uv))])
     sol = np.linalg.lstsq(a, (uv**2).sum(axis=1), rcond=None)[0]
-    return float(np.sqrt(sol[2] + sol[0] ** 2 + sol[1] ** 2)), float(np.abs((points - c) @ vt[2]).max())
+    radius = float(np.sqrt(sol[2] + sol[0] ** 2 + sol[1] ** 2))
+    return radius, float(np.abs((points - c) @ vt[2]).max())
 
 
 def test_structure_and_length(path):
@@ -39,7 +40,8 @@ def test_closed_form_right_angle():
     assert p.length == pytest.approx(2 - 0.2 + 0.05 * np.pi, rel=1e-14)
     np.testing.assert_allclose(p.pieces[1].center, [0.9, 0.1, 0.0], atol=1e-15)
     mid = p.pieces[1].s_start + 0.5 * p.pieces[1].length
-    np.testing.assert_allclose(p.evaluate(mid), [0.9 + 0.1 / np.sqrt(2), 0.1 - 0.1 / np.sqrt(2), 0], atol=1e-15)
+    expected = [0.9 + 0.1 / np.sqrt(2), 0.1 - 0.1 / np.sqrt(2), 0]
+    np.testing.assert_allclose(p.evaluate(mid), expected, atol=1e-15)
 
 
 @pytest.mark.parametrize('arc_index', [0, 1])
@@ -50,7 +52,8 @@ def test_arc_radius_and_plane_measured_on_samples(path, arc_index):
     assert radius == pytest.approx(PAPER_RADII[arc_index], rel=1e-9)
     assert off_plane < 1e-12
     # Every sample at the radius from the stated centre.
-    np.testing.assert_allclose(np.linalg.norm(pts - arc.center, axis=1), PAPER_RADII[arc_index], rtol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(pts - arc.center, axis=1), PAPER_RADII[arc_index],
+                               rtol=1e-12)
 
 
 def test_unit_speed_and_curvature(path):
@@ -77,20 +80,24 @@ def test_c1_at_joins_and_tangency(path):
     seg_dirs /= np.linalg.norm(seg_dirs, axis=1)[:, None]
     for b in path.breakpoints[1:-1]:
         # Position and tangent agree from both sides (C1) ...
-        np.testing.assert_allclose(path.evaluate(b, 0, side='left'), path.evaluate(b, 0, side='right'), atol=1e-15)
-        np.testing.assert_allclose(path.evaluate(b, 1, side='left'), path.evaluate(b, 1, side='right'), atol=1e-12)
+        np.testing.assert_allclose(path.evaluate(b, 0, side='left'),
+                                   path.evaluate(b, 0, side='right'), atol=1e-15)
+        np.testing.assert_allclose(path.evaluate(b, 1, side='left'),
+                                   path.evaluate(b, 1, side='right'), atol=1e-12)
         # ... measured on samples a hair either side too.
         eps = 1e-7
         left = (path.evaluate(b) - path.evaluate(b - eps)) / eps
         right = (path.evaluate(b + eps) - path.evaluate(b)) / eps
-        np.testing.assert_allclose(left, right, atol=2 * eps / min(PAPER_RADII))  # O(eps kappa), a kink is O(1)
+        # O(eps kappa); a kink would be O(1).
+        np.testing.assert_allclose(left, right, atol=2 * eps / min(PAPER_RADII))
     for arc in (p for p in path.pieces if p.kind == 'arc'):
         c = arc.corner
         # Arc tangent to the incoming segment at its start and to the outgoing one at its end.
         np.testing.assert_allclose(path.evaluate(arc.s_start, 1), seg_dirs[c - 1], atol=1e-12)
         np.testing.assert_allclose(path.evaluate(arc.s_end, 1), seg_dirs[c], atol=1e-12)
         # Tangent points lie on the segments; radius vector perpendicular to them.
-        for point, d, vertex in ((arc.start, seg_dirs[c - 1], wp[c]), (arc.end, seg_dirs[c], wp[c])):
+        ends = ((arc.start, seg_dirs[c - 1], wp[c]), (arc.end, seg_dirs[c], wp[c]))
+        for point, d, vertex in ends:
             off = np.asarray(point) - vertex
             assert np.linalg.norm(np.cross(off, d)) < 1e-14
             assert abs(np.dot(np.asarray(point) - arc.center, d)) < 1e-14
@@ -107,7 +114,8 @@ def test_collinear_corner_needs_no_arc():
     [
         ([[0, 0, 0]], [], 'at least 2 waypoints, got 1'),
         ([[0, 0, 0], [0, 0, 0], [1, 0, 0]], [0.1], r'waypoints 0 and 1 coincide at \(0, 0, 0\)'),
-        ([[0, 0, 0], [1, 0, 0], [1, 0.1, 0]], [0.2], r'corner 1 \(radius 0.2 m\) does not fit segment 1-2'),
+        ([[0, 0, 0], [1, 0, 0], [1, 0.1, 0]], [0.2],
+         r'corner 1 \(radius 0.2 m\) does not fit segment 1-2'),
         ([[0, 0, 0], [1, 0, 0], [1, 1, 0]], [0.0], 'radius of corner 1 .* must be > 0'),
         ([[0, 0, 0], [1, 0, 0], [0, 0, 0]], [0.1], 'reverses the direction'),
         ([[0, 0, 0], [np.nan, 0, 0]], [], r'waypoint 1 \(nan, 0, 0\) is not finite'),

@@ -33,7 +33,7 @@ All functions are vectorized over rows: ``(N, 3)`` in, ``(N, 3)`` out (a single
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -295,7 +295,9 @@ def jacobian(q: ArrayLike, geometry: ArmGeometry) -> NDArray[np.float64]:
     return jac[0] if single else jac
 
 
-def _velocity_product(q: NDArray[np.float64], dq: NDArray[np.float64], geometry: ArmGeometry) -> NDArray[np.float64]:
+def _velocity_product(
+    q: NDArray[np.float64], dq: NDArray[np.float64], geometry: ArmGeometry
+) -> NDArray[np.float64]:
     """Second-order term ``sum_jk d2p/(dq_j dq_k) dq_j dq_k`` (rows)."""
     q1, q2, q23 = q[:, 0], q[:, 1], q[:, 1] + q[:, 2]
     w1, w2, w23 = dq[:, 0], dq[:, 1], dq[:, 1] + dq[:, 2]
@@ -344,7 +346,8 @@ def joint_path_derivatives(
     dpp = np.atleast_2d(np.asarray(dp, dtype=float))
     ddpp = np.atleast_2d(np.asarray(ddp, dtype=float))
     jac = jacobian(qq, geometry).reshape(-1, 3, 3)
-    dq = np.linalg.solve(jac, dpp[..., None])[..., 0]
+    # numpy's stubs type solve() of float64 input as floating[Any].
+    dq = cast(NDArray[np.float64], np.linalg.solve(jac, dpp[..., None])[..., 0])
     rhs = ddpp - _velocity_product(qq, dq, geometry)
-    ddq = np.linalg.solve(jac, rhs[..., None])[..., 0]
+    ddq = cast(NDArray[np.float64], np.linalg.solve(jac, rhs[..., None])[..., 0])
     return dq, ddq

@@ -79,6 +79,182 @@ def _fmt(v: NDArray[np.float64]) -> str:
     return '(' + ', '.join(f'{x:.6g}' for x in v) + ')'
 
 
+def _check_waypoints(waypoints: ArrayLike) -> NDArray[np.float64]:
+    """Waypoints as a finite (K, 3) float array, K >= 2, or raise :class:`PathError`."""
+    pts = np.asarray(waypoints, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        msg = f'waypoints must have shape (K, 3), got {pts.shape}'
+        raise PathError(msg)
+    k = pts.shape[0]
+    if k < 2:
+        msg = f'a path needs at least 2 waypoints, got {k}'
+        raise PathError(msg)
+    bad = ~np.all(np.isfinite(pts), axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        msg = f'waypoint {i} {_fmt(pts[i])} is not finite'
+        raise PathError(msg)
+    return pts
+
+
+def _check_radii(radii: ArrayLike, k: int) -> NDArray[np.float64]:
+    """Corner radii as a finite (K - 2,) float array, or raise :class:`PathError`."""
+    rad = np.asarray(radii, dtype=float).reshape(-1)
+    if rad.shape[0] != k - 2:
+        msg = f'need {k - 2} corner radii for {k} waypoints, got {rad.shape[0]}'
+        raise PathError(msg)
+    if not np.all(np.isfinite(rad)):
+        i = int(np.flatnonzero(~np.isfinite(rad))[0])
+        msg = f'radius of corner {i + 1} is not finite: {rad[i]!r}'
+        raise PathError(msg)
+    return rad
+
+
+def _segments(pts: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Length (K - 1,) in m and unit direction (K - 1, 3) of each segment.
+
+    Raises :class:`PathError` for coinciding consecutive waypoints.
+    """
+    seg = np.diff(pts, axis=0)
+    seg_len = np.linalg.norm(seg, axis=1)
+    dup = seg_len < DUPLICATE_TOLERANCE
+    if dup.any():
+        i = int(np.flatnonzero(dup)[0])
+        msg = f'waypoints {i} and {i + 1} coincide at {_fmt(pts[i])} m'
+        raise PathError(msg)
+    return seg_len, seg / seg_len[:, None]
+
+
+@dataclass(frozen=True)
+class _Arc:
+    """The rounding of one corner: radius (m), turning angle theta (rad), the
+    incoming unit direction and the unit normal towards the arc centre."""
+
+    radius: float
+    theta: float
+    u_in: NDArray[np.float64]
+    normal: NDArray[np.float64]
+
+
+def _corner_arcs(
+    pts: NDArray[np.float64], rad: NDArray[np.float64], unit: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], dict[int, _Arc]]:
+    """Tangent length ``R tan(theta / 2)`` per waypoint (0 at the ends and at
+    straight-through corners, m) and the arc of every real corner, by waypoint index.
+
+    Raises :class:`PathError` for a non-positive radius at a real corner or a
+    corner that reverses the direction.
+    """
+    k = pts.shape[0]
+    tangent_len = np.zeros(k)  # claimed on both adjacent segments
+    arcs: dict[int, _Arc] = {}
+    for c in range(1, k - 1):
+        u_in, u_out = unit[c - 1], unit[c]
+        cos_t = float(np.clip(u_in @ u_out, -1.0, 1.0))
+        theta = float(np.arccos(cos_t))
+        if theta < COLLINEAR_TOLERANCE:
+            continue  # straight through: no arc
+        radius = float(rad[c - 1])
+        if radius <= 0.0:
+            msg = f'radius of corner {c} at {_fmt(pts[c])} m must be > 0, got {radius!r} m'
+            raise PathError(msg)
+        if np.pi - theta < COLLINEAR_TOLERANCE:
+            msg = f'corner {c} at {_fmt(pts[c])} m reverses the direction; no arc fits'
+            raise PathError(msg)
+        perp = u_out - cos_t * u_in
+        normal = perp / np.linalg.norm(perp)
+        tangent_len[c] = radius * np.tan(0.5 * theta)
+        arcs[c] = _Arc(radius, theta, u_in, normal)
+    return tangent_len, arcs
+
+
+def _check_fit(
+    seg_len: NDArray[np.float64], tangent_len: NDArray[np.float64], arcs: dict[int, _Arc]
+) -> None:
+    """Raise :class:`PathError` naming the corners whose arcs overrun a segment."""
+    for j in range(seg_len.shape[0]):
+        claimed = tangent_len[j] + tangent_len[j + 1]
+        if claimed > seg_len[j] * (1.0 + 1e-12):
+            culprits = [c for c in (j, j + 1) if c in arcs]
+            which = ', '.join(f'corner {c} (radius {arcs[c].radius:.6g} m)' for c in culprits)
+            msg = (
+                f'{which} does not fit segment {j}-{j + 1}: its arcs need '
+                f'{claimed:.6g} m of the segment\'s {seg_len[j]:.6g} m'
+            )
+            raise PathError(msg)
+
+
+class _PieceTable:
+    """The pieces in path order, and the per-piece columns that
+    :meth:`RoundedPath.evaluate` indexes (a line uses ``start`` and ``unit``;
+    an arc ``p = center + radius (e1 cos phi + e2 sin phi)``, phi = ds / radius)."""
+
+    def __init__(self) -> None:
+        self.pieces: list[Piece] = []
+        self.is_arc: list[bool] = []
+        self.start: list[NDArray[np.float64]] = []
+        self.unit: list[NDArray[np.float64]] = []
+        self.center: list[NDArray[np.float64]] = []
+        self.e1: list[NDArray[np.float64]] = []
+        self.e2: list[NDArray[np.float64]] = []
+        self.radius: list[float] = []
+        self.s0: list[float] = []
+        self.lengths: list[float] = []
+        self.length = 0.0
+
+    def add_line(self, start: NDArray[np.float64], end: NDArray[np.float64],
+                 unit: NDArray[np.float64]) -> None:
+        """Append the line from `start` to `end` (m) along `unit`."""
+        zero = np.zeros(3)
+        length = float(np.linalg.norm(end - start))
+        self._add('line', start, end, unit, zero, zero, zero, np.inf, length, None)
+
+    def add_arc(self, start: NDArray[np.float64], end: NDArray[np.float64],
+                arc: _Arc, corner: int) -> None:
+        """Append the arc rounding waypoint `corner`, from `start` to `end` (m)."""
+        center = start + arc.radius * arc.normal
+        self._add('arc', start, end, arc.u_in, center, -arc.normal, arc.u_in, arc.radius,
+                  arc.radius * arc.theta, corner)
+
+    def _add(self, kind: Literal['line', 'arc'], start: NDArray[np.float64],
+             end: NDArray[np.float64], unit: NDArray[np.float64], center: NDArray[np.float64],
+             e1: NDArray[np.float64], e2: NDArray[np.float64], radius: float, length: float,
+             corner: int | None) -> None:
+        if length <= 1e-12:
+            return  # a corner's tangent points meet: no line between the arcs
+        s = self.length
+        self.is_arc.append(kind == 'arc')
+        self.start.append(start)
+        self.unit.append(unit)
+        self.center.append(center)
+        self.e1.append(e1)
+        self.e2.append(e2)
+        self.radius.append(radius)
+        self.s0.append(s)
+        self.lengths.append(length)
+        self.pieces.append(Piece(kind=kind, s_start=s, s_end=s + length, start=_vec(start),
+                                 end=_vec(end), radius=radius,
+                                 center=None if kind == 'line' else _vec(center),
+                                 corner=corner))
+        self.length = s + length
+
+
+def _build_pieces(
+    pts: NDArray[np.float64], unit: NDArray[np.float64], tangent_len: NDArray[np.float64],
+    arcs: dict[int, _Arc],
+) -> _PieceTable:
+    """Line, (arc, line)*: each segment shortened by its corners' tangent lengths."""
+    table = _PieceTable()
+    for j in range(pts.shape[0] - 1):
+        a = pts[j] + tangent_len[j] * unit[j]
+        b = pts[j + 1] - tangent_len[j + 1] * unit[j]
+        table.add_line(a, b, unit[j])
+        c = j + 1
+        if c in arcs:
+            table.add_arc(b, pts[c] + tangent_len[c] * unit[c], arcs[c], c)
+    return table
+
+
 class RoundedPath:
     """Arc-length parameterized path through waypoints with rounded corners.
 
@@ -108,126 +284,27 @@ class RoundedPath:
     """
 
     def __init__(self, waypoints: ArrayLike, radii: ArrayLike) -> None:
-        pts = np.asarray(waypoints, dtype=float)
-        if pts.ndim != 2 or pts.shape[1] != 3:
-            msg = f'waypoints must have shape (K, 3), got {pts.shape}'
-            raise PathError(msg)
-        k = pts.shape[0]
-        if k < 2:
-            msg = f'a path needs at least 2 waypoints, got {k}'
-            raise PathError(msg)
-        bad = ~np.all(np.isfinite(pts), axis=1)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            msg = f'waypoint {i} {_fmt(pts[i])} is not finite'
-            raise PathError(msg)
-        rad = np.asarray(radii, dtype=float).reshape(-1)
-        if rad.shape[0] != k - 2:
-            msg = f'need {k - 2} corner radii for {k} waypoints, got {rad.shape[0]}'
-            raise PathError(msg)
-        if not np.all(np.isfinite(rad)):
-            i = int(np.flatnonzero(~np.isfinite(rad))[0])
-            msg = f'radius of corner {i + 1} is not finite: {rad[i]!r}'
-            raise PathError(msg)
-        seg = np.diff(pts, axis=0)
-        seg_len = np.linalg.norm(seg, axis=1)
-        dup = seg_len < DUPLICATE_TOLERANCE
-        if dup.any():
-            i = int(np.flatnonzero(dup)[0])
-            msg = f'waypoints {i} and {i + 1} coincide at {_fmt(pts[i])} m'
-            raise PathError(msg)
-        unit = seg / seg_len[:, None]
-
-        # Corner geometry: turning angle and tangent length per interior waypoint.
-        tangent_len = np.zeros(k)  # claimed on both adjacent segments
-        arcs: dict[int, tuple[float, float, NDArray[np.float64], NDArray[np.float64]]] = {}
-        for c in range(1, k - 1):
-            u_in, u_out = unit[c - 1], unit[c]
-            cos_t = float(np.clip(u_in @ u_out, -1.0, 1.0))
-            theta = float(np.arccos(cos_t))
-            if theta < COLLINEAR_TOLERANCE:
-                continue  # straight through: no arc
-            radius = float(rad[c - 1])
-            if radius <= 0.0:
-                msg = f'radius of corner {c} at {_fmt(pts[c])} m must be > 0, got {radius!r} m'
-                raise PathError(msg)
-            if np.pi - theta < COLLINEAR_TOLERANCE:
-                msg = f'corner {c} at {_fmt(pts[c])} m reverses the direction; no arc fits'
-                raise PathError(msg)
-            perp = u_out - cos_t * u_in
-            normal = perp / np.linalg.norm(perp)
-            tangent_len[c] = radius * np.tan(0.5 * theta)
-            arcs[c] = (radius, theta, u_in, normal)
-        for j in range(k - 1):
-            claimed = tangent_len[j] + tangent_len[j + 1]
-            if claimed > seg_len[j] * (1.0 + 1e-12):
-                culprits = [c for c in (j, j + 1) if c in arcs]
-                which = ', '.join(f'corner {c} (radius {arcs[c][0]:.6g} m)' for c in culprits)
-                msg = (
-                    f'{which} does not fit segment {j}-{j + 1}: its arcs need '
-                    f'{claimed:.6g} m of the segment\'s {seg_len[j]:.6g} m'
-                )
-                raise PathError(msg)
-
-        # Pieces in order: line, (arc, line)*.
-        kinds: list[str] = []
-        starts, units, centers, e1s, e2s, radii_p, s0s, lens = [], [], [], [], [], [], [], []
-        pieces: list[Piece] = []
-        s = 0.0
-
-        def add(kind: str, start, u, center, e1, e2, radius, length, corner, end) -> None:
-            nonlocal s
-            if length <= 1e-12:
-                return
-            kinds.append(kind)
-            starts.append(start)
-            units.append(u)
-            centers.append(center)
-            e1s.append(e1)
-            e2s.append(e2)
-            radii_p.append(radius)
-            s0s.append(s)
-            lens.append(length)
-            pieces.append(
-                Piece(
-                    kind=kind,  # type: ignore[arg-type]
-                    s_start=s,
-                    s_end=s + length,
-                    start=_vec(start),
-                    end=_vec(end),
-                    radius=radius,
-                    center=None if kind == 'line' else _vec(center),
-                    corner=corner,
-                )
-            )
-            s += length
-
-        zero = np.zeros(3)
-        for j in range(k - 1):
-            a = pts[j] + tangent_len[j] * unit[j]
-            b = pts[j + 1] - tangent_len[j + 1] * unit[j]
-            add('line', a, unit[j], zero, zero, zero, np.inf, float(np.linalg.norm(b - a)), None, b)
-            c = j + 1
-            if c in arcs:
-                radius, theta, u_in, normal = arcs[c]
-                center = b + radius * normal
-                end = pts[c] + tangent_len[c] * unit[c]
-                add('arc', b, u_in, center, -normal, u_in, radius, radius * theta, c, end)
+        pts = _check_waypoints(waypoints)
+        rad = _check_radii(radii, pts.shape[0])
+        seg_len, unit = _segments(pts)
+        tangent_len, arcs = _corner_arcs(pts, rad, unit)
+        _check_fit(seg_len, tangent_len, arcs)
+        table = _build_pieces(pts, unit, tangent_len, arcs)
 
         self._waypoints = pts.copy()
         self._radii = rad.copy()
-        self._is_arc = np.array([kd == 'arc' for kd in kinds])
-        self._start = np.array(starts)
-        self._unit = np.array(units)
-        self._center = np.array(centers)
-        self._e1 = np.array(e1s)
-        self._e2 = np.array(e2s)
-        self._radius = np.array(radii_p)
-        self._s0 = np.array(s0s)
-        self._len = np.array(lens)
-        self._pieces = tuple(pieces)
-        self._length = s
-        self._breakpoints = np.append(self._s0, s)
+        self._is_arc = np.array(table.is_arc)
+        self._start = np.array(table.start)
+        self._unit = np.array(table.unit)
+        self._center = np.array(table.center)
+        self._e1 = np.array(table.e1)
+        self._e2 = np.array(table.e2)
+        self._radius = np.array(table.radius)
+        self._s0 = np.array(table.s0)
+        self._len = np.array(table.lengths)
+        self._pieces = tuple(table.pieces)
+        self._length = table.length
+        self._breakpoints = np.append(self._s0, table.length)
         for arr in (self._waypoints, self._radii, self._breakpoints):
             arr.setflags(write=False)
 
@@ -294,5 +371,8 @@ class RoundedPath:
         else:
             msg = f'order must be 0, 1 or 2, got {order!r}'
             raise ValueError(msg)
-        out = np.where(arc, circ, line)
-        return out[0] if scalar else out
+        out: NDArray[np.float64] = np.where(arc, circ, line)
+        if scalar:
+            point: NDArray[np.float64] = out[0]
+            return point
+        return out

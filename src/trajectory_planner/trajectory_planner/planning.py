@@ -21,16 +21,18 @@ Method
      (:class:`TwoSidedJointAccelerationConstraint`), because the curvature
      jumps at the line/arc joins, which are grid points.
 
-   The grid holds every line/arc breakpoint; each piece is split uniformly
-   with a step of at most `grid_step` and into at least `min_piece_intervals`
-   intervals (so the short arcs are resolved). Constraints use toppra's
-   first-order interpolation discretization.
+   The grid (:func:`planning_grid`) holds every line/arc breakpoint; each
+   piece is split uniformly with a step of at most `grid_step` and into at
+   least `min_piece_intervals` intervals (so the short arcs are resolved).
+   Constraints use toppra's first-order interpolation discretization.
 3. The TOPP-RA solution ``x_i = sdot_i^2`` is piecewise constant acceleration
    ``u_i = (x_{i+1} - x_i) / (2 ds_i)`` in ``s``; the interval durations are
    ``dt_i = 2 ds_i / (sdot_i + sdot_{i+1})`` exactly. ``s(t)`` is integrated in
    closed form per interval and sampled at ``t = nT`` exactly. The taught data is
    the zero-order-hold staircase ``r[n] = q(s(nT))``, ``n = 0 .. N-1``, with
-   ``N - 1 = ceil(t_f / T)``, so the last sample is at rest on the end point.
+   ``N - 1 = ceil(t_f / T)``, so the last sample is at rest on the end point;
+   :func:`plan` returns it as a :class:`~ff_common.taught.TaughtData` inside a
+   :class:`PlannedTrajectory`, beside the Cartesian samples.
 
 Between grid points the constraints hold up to the discretization error of
 TOPP-RA (first order in the grid step); with the defaults the sampled
@@ -41,12 +43,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal, TypedDict, Unpack
 
 import numpy as np
 import toppra
 import toppra.algorithm
 import toppra.constraint
+from ff_common.taught import TaughtData, max_differential_input
 from numpy.typing import ArrayLike, NDArray
 from toppra.constraint import DiscretizationType
 from toppra.constraint.linear_constraint import LinearConstraint, canlinear_colloc_to_interpolate
@@ -56,6 +59,7 @@ from .kinematics import (
     DEFAULT_AXIS_TOLERANCE,
     DEFAULT_ELBOW_TOLERANCE,
     ArmGeometry,
+    KinematicsError,
     inverse,
     joint_path_derivatives,
 )
@@ -68,9 +72,11 @@ __all__ = [
     'PathSpeedConstraint',
     'TwoSidedJointAccelerationConstraint',
     'PlanSummary',
-    'TaughtData',
+    'PlannedTrajectory',
+    'PlanOptions',
+    'ConstraintParams',
     'plan',
-    'max_differential',
+    'planning_grid',
     'calibrate_max_speed',
     'DEFAULT_GRID_STEP',
     'DEFAULT_MIN_PIECE_INTERVALS',
@@ -86,7 +92,13 @@ class PlanningError(ValueError):
     """No valid trajectory for the scenario (TOPP-RA failed or bad options)."""
 
 
-class JointSpacePath(AbstractGeometricPath):
+#: Constraint parameters in toppra's canonical linear form
+#: ``(a, b, c, F, g, ubound, xbound)``; None for an absent term.
+ConstraintParams = tuple[NDArray[np.float64] | None, ...]
+
+
+# toppra ships no type information: its base classes are Any to mypy.
+class JointSpacePath(AbstractGeometricPath):  # type: ignore[misc]
     """The Cartesian path seen in joint space, ``q(s) = IK(p(s))``.
 
     A toppra geometric path (``path(s, order)``) with one-sided evaluation of
@@ -129,19 +141,26 @@ class JointSpacePath(AbstractGeometricPath):
         p = self.cartesian.evaluate(ss, 0, side=side)
         try:
             q = inverse(p, self.geometry, label='path point', **self._tol)
-        except ValueError as exc:
-            i = getattr(exc, 'index', 0)
-            msg = f'{exc} (arc length s = {ss[i]:.6g} m)'
-            raise type(exc)(msg, index=exc.index, point=exc.point) from exc  # type: ignore[attr-defined]
+        except KinematicsError as exc:
+            msg = f'{exc} (arc length s = {ss[exc.index]:.6g} m)'
+            raise type(exc)(msg, index=exc.index, point=exc.point) from exc
         dq, ddq = joint_path_derivatives(
-            q, self.cartesian.evaluate(ss, 1, side=side), self.cartesian.evaluate(ss, 2, side=side), self.geometry
+            q, self.cartesian.evaluate(ss, 1, side=side), self.cartesian.evaluate(ss, 2, side=side),
+            self.geometry,
         )
         return q, dq, ddq
 
-    def __call__(self, path_positions, order: int = 0):  # toppra interface
+    def __call__(self, path_positions: ArrayLike, order: int = 0) -> NDArray[np.float64]:
+        """toppra's interface: ``q``, ``q'`` or ``q''`` (`order` 0, 1, 2) at `path_positions`.
+
+        Shape (3,) for a scalar arc length, (N, 3) otherwise.
+        """
         scalar = np.ndim(path_positions) == 0
         out = self.evaluate(path_positions)[order]
-        return out[0] if scalar else out
+        if scalar:
+            row: NDArray[np.float64] = out[0]
+            return row
+        return out
 
     @property
     def dof(self) -> int:
@@ -154,7 +173,7 @@ class JointSpacePath(AbstractGeometricPath):
         return np.array([0.0, self.cartesian.length])
 
 
-class PathSpeedConstraint(LinearConstraint):
+class PathSpeedConstraint(LinearConstraint):  # type: ignore[misc]
     """End-effector speed limit ``sdot <= v_max`` for an arc-length path.
 
     With ``|p'(s)| = 1`` the Cartesian speed equals ``sdot``, so the limit is
@@ -171,13 +190,16 @@ class PathSpeedConstraint(LinearConstraint):
         self.max_speed = float(max_speed)
         self._format_string = f'    Path speed limit: {self.max_speed} m/s\n'
 
-    def compute_constraint_params(self, path, gridpoints, *args, **kwargs):
+    def compute_constraint_params(
+        self, path: JointSpacePath, gridpoints: NDArray[np.float64], *args: Any, **kwargs: Any
+    ) -> ConstraintParams:
+        """State bound ``0 <= x_i <= v_max^2`` at every grid point (toppra interface)."""
         xbound = np.zeros((len(gridpoints), 2))
         xbound[:, 1] = self.max_speed**2
         return None, None, None, None, None, None, xbound
 
 
-class TwoSidedJointAccelerationConstraint(LinearConstraint):
+class TwoSidedJointAccelerationConstraint(LinearConstraint):  # type: ignore[misc]
     """Joint acceleration limits with both one-sided values of ``q''``.
 
     ``|q'_j(s_i) u_i + q''_j(s_i^+-) x_i| <= qddot_max_j`` with ``q''``
@@ -200,7 +222,10 @@ class TwoSidedJointAccelerationConstraint(LinearConstraint):
         self.set_discretization_type(DiscretizationType.Interpolation)
         self._format_string = f'    Two-sided joint acceleration limit: {self.alim} rad/s^2\n'
 
-    def compute_constraint_params(self, path: JointSpacePath, gridpoints, *args, **kwargs):
+    def compute_constraint_params(
+        self, path: JointSpacePath, gridpoints: NDArray[np.float64], *args: Any, **kwargs: Any
+    ) -> ConstraintParams:
+        """Both one-sided rows of the limit at every grid point (toppra interface)."""
         _, dq, ddq_left = path.evaluate(gridpoints, side='left')
         _, _, ddq_right = path.evaluate(gridpoints, side='right')
         d = self.dof
@@ -210,10 +235,12 @@ class TwoSidedJointAccelerationConstraint(LinearConstraint):
         eye = np.eye(2 * d)
         F = np.vstack([eye, -eye])
         g = np.tile(self.alim, 4)
-        return canlinear_colloc_to_interpolate(a, b, c, F, g, None, None, gridpoints, identical=True)
+        params: ConstraintParams = canlinear_colloc_to_interpolate(
+            a, b, c, F, g, None, None, gridpoints, identical=True)
+        return params
 
 
-def _frozen(arr: NDArray) -> NDArray:
+def _frozen(arr: NDArray[np.float64]) -> NDArray[np.float64]:
     arr = np.ascontiguousarray(arr)
     arr.setflags(write=False)
     return arr
@@ -264,19 +291,18 @@ class PlanSummary:
 
 
 @dataclass(frozen=True)
-class TaughtData:
-    """The realizable trajectory r[n] ("taught data"), sampled every T.
+class PlannedTrajectory:
+    """The planner's result: the taught data r[n] and the Cartesian motion behind it.
+
+    Every array has one row per sample n, due at ``taught.times[n] = n T``
+    (``taught.t_start`` is 0), and is read-only.
 
     Attributes
     ----------
-    period : float
-        Sampling period T, s.
-    joint_names : tuple of str
-        Joint names, in column order.
-    times : ndarray, shape (N,)
-        ``n T``, s.
-    positions : ndarray, shape (N, 3)
-        ``r[n] = q(s(nT))``, rad; held constant over ``[nT, (n+1)T)``.
+    taught : ff_common.taught.TaughtData
+        ``r[n] = q(s(nT))`` in rad (``positions``, shape (N, 3)), held constant
+        over ``[nT, (n+1)T)``, with the joint names, the period T in s and the
+        due times (``times``, s); never resampled.
     cartesian : ndarray, shape (N, 3)
         ``p[n] = p(s(nT))`` in ``base_link``, m.
     path_position : ndarray, shape (N,)
@@ -289,58 +315,72 @@ class TaughtData:
         Name of the planned scenario.
     """
 
-    period: float
-    joint_names: tuple[str, ...]
-    times: NDArray[np.float64]
-    positions: NDArray[np.float64]
+    taught: TaughtData
     cartesian: NDArray[np.float64]
     path_position: NDArray[np.float64]
     path_speed: NDArray[np.float64]
     summary: PlanSummary
     scenario_name: str = field(default='')
 
-    @property
-    def n_samples(self) -> int:
-        """N, number of samples."""
-        return int(self.positions.shape[0])
 
-    @property
-    def duration(self) -> float:
-        """``(N - 1) T``, s."""
-        return self.summary.duration
+class PlanOptions(TypedDict, total=False):
+    """Keyword options of :func:`plan` (for functions that pass them on)."""
+
+    grid_step: float
+    min_piece_intervals: int
+    axis_tolerance: float
+    elbow_tolerance: float
 
 
-def max_differential(positions: ArrayLike) -> tuple[float, int, int]:
-    """Largest differential input of a sampled trajectory.
+def _check_grid_options(grid_step: float, min_piece_intervals: int) -> None:
+    if not (grid_step > 0.0 and math.isfinite(grid_step)):
+        msg = f'grid_step must be > 0 m, got {grid_step!r}'
+        raise PlanningError(msg)
+    if int(min_piece_intervals) < 1:
+        msg = f'min_piece_intervals must be >= 1, got {min_piece_intervals!r}'
+        raise PlanningError(msg)
+
+
+def planning_grid(
+    path: RoundedPath,
+    *,
+    grid_step: float = DEFAULT_GRID_STEP,
+    min_piece_intervals: int = DEFAULT_MIN_PIECE_INTERVALS,
+) -> NDArray[np.float64]:
+    """The TOPP-RA grid of :func:`plan`: arc lengths from 0 to ``path.length``, m.
+
+    Holds every line/arc breakpoint; each piece is split uniformly into
+    ``max(min_piece_intervals, ceil(length / grid_step))`` intervals.
 
     Parameters
     ----------
-    positions : array_like, shape (N, J)
-        Samples r[n], rad.
+    path : RoundedPath
+        The Cartesian path.
+    grid_step : float, optional
+        Largest grid step along the path, m (> 0).
+    min_piece_intervals : int, optional
+        Fewest grid intervals per line or arc (>= 1).
 
     Returns
     -------
-    dr_m : float
-        ``max |r[n] - r[n-1]|`` over joints and samples, rad.
-    joint : int
-        Its joint index.
-    sample : int
-        Its sample index n (the later of the two samples).
+    ndarray, shape (M,)
+        Increasing arc lengths, m; ``M - 1`` intervals.
+
+    Raises
+    ------
+    PlanningError
+        A non-positive or non-finite `grid_step`, or `min_piece_intervals` < 1.
+
+    Examples
+    --------
+    >>> path = RoundedPath([[0, 0, 0], [0.1, 0, 0]], [])
+    >>> planning_grid(path, grid_step=0.01, min_piece_intervals=4).shape
+    (11,)
     """
-    r = np.asarray(positions, dtype=float)
-    if r.ndim != 2 or r.shape[0] < 2:
-        msg = f'positions must have shape (N >= 2, J), got {r.shape}'
-        raise ValueError(msg)
-    dr = np.abs(np.diff(r, axis=0))
-    flat = int(np.argmax(dr))
-    n, j = np.unravel_index(flat, dr.shape)
-    return float(dr[n, j]), int(j), int(n) + 1
-
-
-def _grid(path: RoundedPath, step: float, min_intervals: int) -> NDArray[np.float64]:
+    _check_grid_options(grid_step, min_piece_intervals)
     parts = [np.zeros(1)]
     for piece in path.pieces:
-        n = max(min_intervals, math.ceil(piece.length / step))
+        n = max(int(min_piece_intervals), math.ceil(piece.length / grid_step))
         parts.append(np.linspace(piece.s_start, piece.s_end, n + 1)[1:])
     grid = np.concatenate(parts)
     grid[-1] = path.length
@@ -357,7 +397,8 @@ def _sample(
     denom = sd[:-1] + sd[1:]
     if np.any(denom <= 0.0):
         i = int(np.flatnonzero(denom <= 0.0)[0])
-        msg = f'TOPP-RA gives zero path speed on grid interval {i} (s = {grid[i]:.6g} m); the path cannot be traversed'
+        msg = (f'TOPP-RA gives zero path speed on grid interval {i} (s = {grid[i]:.6g} m); '
+               'the path cannot be traversed')
         raise PlanningError(msg)
     dt = 2.0 * ds / denom
     t_grid = np.concatenate([[0.0], np.cumsum(dt)])
@@ -375,6 +416,59 @@ def _sample(
     return s, sdot, t_final
 
 
+def _time_optimal_speed(
+    jpath: JointSpacePath, grid: NDArray[np.float64], scenario: Scenario
+) -> NDArray[np.float64]:
+    """TOPP-RA's path speed ``sdot_i`` (m/s) at the grid points, 0 at both ends."""
+    limits = scenario.limits
+    constraints = [
+        PathSpeedConstraint(limits.max_speed),
+        toppra.constraint.JointVelocityConstraint(limits.joint_velocity),
+        TwoSidedJointAccelerationConstraint(limits.joint_acceleration),
+    ]
+    algo = toppra.algorithm.TOPPRA(constraints, jpath, gridpoints=grid, solver_wrapper='seidel')
+    _, sd, _ = algo.compute_parameterization(0.0, 0.0)
+    if sd is None or not np.all(np.isfinite(sd)):
+        code = algo.problem_data.return_code
+        msg = (f'TOPP-RA found no feasible parameterization for scenario '
+               f'{scenario.name!r}: {code}')
+        raise PlanningError(msg)
+    speed: NDArray[np.float64] = np.clip(np.asarray(sd, dtype=float), 0.0, None)
+    speed[0] = speed[-1] = 0.0
+    return speed
+
+
+def _triple(values: NDArray[np.float64]) -> tuple[float, float, float]:
+    a, b, c = (float(v) for v in values)
+    return a, b, c
+
+
+def _summarize(
+    taught: TaughtData, cartesian: NDArray[np.float64], *, motion_time: float,
+    path_length: float,
+) -> PlanSummary:
+    """Duration, dr_m and the sampled peaks of a planned trajectory."""
+    positions, period, n_samples = taught.positions, taught.period, taught.n_samples
+    dr = max_differential_input(positions)
+    vel = np.abs(np.diff(positions, axis=0)) / period
+    acc = (np.abs(np.diff(positions, n=2, axis=0)) / period**2 if n_samples > 2
+           else np.zeros((1, 3)))
+    speed = np.linalg.norm(np.diff(cartesian, axis=0), axis=1) / period
+    return PlanSummary(
+        n_samples=n_samples,
+        duration=float((n_samples - 1) * period),
+        motion_time=motion_time,
+        path_length=path_length,
+        dr_m=dr.value,
+        dr_m_joint=dr.joint,
+        dr_m_sample=dr.sample,
+        dr_m_time=float(dr.sample * period),
+        peak_speed=float(speed.max()),
+        peak_joint_velocity=_triple(vel.max(axis=0)),
+        peak_joint_acceleration=_triple(acc.max(axis=0)),
+    )
+
+
 def plan(
     scenario: Scenario,
     *,
@@ -382,7 +476,7 @@ def plan(
     min_piece_intervals: int = DEFAULT_MIN_PIECE_INTERVALS,
     axis_tolerance: float = DEFAULT_AXIS_TOLERANCE,
     elbow_tolerance: float = DEFAULT_ELBOW_TOLERANCE,
-) -> TaughtData:
+) -> PlannedTrajectory:
     """Plan the time-optimal taught data of a scenario.
 
     Parameters
@@ -398,8 +492,9 @@ def plan(
 
     Returns
     -------
-    TaughtData
-        ``r[n]`` sampled at ``t = nT`` from rest to rest.
+    PlannedTrajectory
+        ``taught``: r[n] sampled at ``t = nT`` from rest to rest; beside it
+        the Cartesian samples and the summary.
 
     Raises
     ------
@@ -415,73 +510,33 @@ def plan(
     --------
     >>> from trajectory_planner.scenario import load_scenario, default_scenario_path
     >>> data = plan(load_scenario(default_scenario_path()))
-    >>> data.positions.shape[1], data.period
+    >>> data.taught.positions.shape[1], data.taught.period
     (3, 0.002)
     """
-    if not (grid_step > 0.0 and math.isfinite(grid_step)):
-        msg = f'grid_step must be > 0 m, got {grid_step!r}'
-        raise PlanningError(msg)
-    if int(min_piece_intervals) < 1:
-        msg = f'min_piece_intervals must be >= 1, got {min_piece_intervals!r}'
-        raise PlanningError(msg)
-    geometry, limits, period = scenario.geometry, scenario.limits, scenario.period
+    _check_grid_options(grid_step, min_piece_intervals)
     tol = {'axis_tolerance': axis_tolerance, 'elbow_tolerance': elbow_tolerance}
     # Waypoints first, so that an error names the waypoint the user wrote.
-    inverse(scenario.waypoints, geometry, label='waypoint', **tol)
+    inverse(scenario.waypoints, scenario.geometry, label='waypoint', **tol)
     cart = RoundedPath(scenario.waypoints, scenario.radii)
-    jpath = JointSpacePath(cart, geometry, **tol)
-    grid = _grid(cart, grid_step, int(min_piece_intervals))
+    jpath = JointSpacePath(cart, scenario.geometry, **tol)
+    grid = planning_grid(cart, grid_step=grid_step, min_piece_intervals=min_piece_intervals)
     jpath.evaluate(grid)  # reachability and singularity along the whole path
 
-    constraints = [
-        PathSpeedConstraint(limits.max_speed),
-        toppra.constraint.JointVelocityConstraint(limits.joint_velocity),
-        TwoSidedJointAccelerationConstraint(limits.joint_acceleration),
-    ]
-    algo = toppra.algorithm.TOPPRA(constraints, jpath, gridpoints=grid, solver_wrapper='seidel')
-    _, sd, _ = algo.compute_parameterization(0.0, 0.0)
-    if sd is None or not np.all(np.isfinite(sd)):
-        code = algo.problem_data.return_code
-        msg = f'TOPP-RA found no feasible parameterization for scenario {scenario.name!r}: {code}'
-        raise PlanningError(msg)
-    sd = np.clip(np.asarray(sd, dtype=float), 0.0, None)
-    sd[0] = sd[-1] = 0.0
-
-    s, sdot, t_final = _sample(grid, sd, period)
+    sd = _time_optimal_speed(jpath, grid, scenario)
+    s, sdot, t_final = _sample(grid, sd, scenario.period)
     cartesian = cart.evaluate(s, 0)
     positions = jpath.evaluate(s)[0]
     # IK gives q1 in (-pi, pi]; a path passing behind the base crosses that cut.
     # Samples are dense (|dq1| << pi per period), so unwrapping restores continuity.
     positions[:, 0] = np.unwrap(positions[:, 0])
-    n_samples = positions.shape[0]
-    times = np.arange(n_samples) * period
-
-    dr_m, joint, sample = max_differential(positions)
-    vel = np.abs(np.diff(positions, axis=0)) / period
-    acc = np.abs(np.diff(positions, n=2, axis=0)) / period**2 if n_samples > 2 else np.zeros((1, 3))
-    speed = np.linalg.norm(np.diff(cartesian, axis=0), axis=1) / period
-    summary = PlanSummary(
-        n_samples=n_samples,
-        duration=float((n_samples - 1) * period),
-        motion_time=t_final,
-        path_length=cart.length,
-        dr_m=dr_m,
-        dr_m_joint=joint,
-        dr_m_sample=sample,
-        dr_m_time=float(sample * period),
-        peak_speed=float(speed.max()),
-        peak_joint_velocity=tuple(float(v) for v in vel.max(axis=0)),  # type: ignore[arg-type]
-        peak_joint_acceleration=tuple(float(v) for v in acc.max(axis=0)),  # type: ignore[arg-type]
-    )
-    return TaughtData(
-        period=period,
-        joint_names=tuple(scenario.joint_names),
-        times=_frozen(times),
-        positions=_frozen(positions),
+    taught = TaughtData(joint_names=tuple(scenario.joint_names), period=scenario.period,
+                        positions=_frozen(positions))
+    return PlannedTrajectory(
+        taught=taught,
         cartesian=_frozen(cartesian),
         path_position=_frozen(s),
         path_speed=_frozen(sdot),
-        summary=summary,
+        summary=_summarize(taught, cartesian, motion_time=t_final, path_length=cart.length),
         scenario_name=scenario.name,
     )
 
@@ -492,7 +547,7 @@ def calibrate_max_speed(
     *,
     rtol: float = 1e-4,
     max_iter: int = 30,
-    **plan_options,
+    **plan_options: Unpack[PlanOptions],
 ) -> float:
     """Speed limit whose planned trajectory has ``dr_m == target_dr``.
 

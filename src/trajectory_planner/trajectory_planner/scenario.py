@@ -29,9 +29,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 import yaml
@@ -107,9 +108,12 @@ class Limits:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, 'max_speed', _number('limits.max_speed', self.max_speed))
-        object.__setattr__(self, 'joint_velocity', _vector('limits.joint_velocity', self.joint_velocity, 3))
         object.__setattr__(
-            self, 'joint_acceleration', _vector('limits.joint_acceleration', self.joint_acceleration, 3)
+            self, 'joint_velocity', _vector('limits.joint_velocity', self.joint_velocity, 3)
+        )
+        object.__setattr__(
+            self, 'joint_acceleration',
+            _vector('limits.joint_acceleration', self.joint_acceleration, 3),
         )
 
 
@@ -185,14 +189,16 @@ class Scenario:
             msg = f'corner_radii must be a list of numbers in m, got {self.radii!r}'
             raise ScenarioError(msg) from None
         if rad.shape[0] != k - 2:
-            msg = f'corner_radii must have {k - 2} entries (one per interior waypoint), got {self.radii!r}'
+            msg = (f'corner_radii must have {k - 2} entries (one per interior waypoint), '
+                   f'got {self.radii!r}')
             raise ScenarioError(msg)
         for i, r in enumerate(rad):
             _number(f'corner_radii[{i}]', r)
         rad.setflags(write=False)
         object.__setattr__(self, 'radii', rad)
         names = tuple(self.joint_names)
-        if len(names) != 3 or not all(isinstance(n, str) and n for n in names) or len(set(names)) != 3:
+        if (len(names) != 3 or not all(isinstance(n, str) and n for n in names)
+                or len(set(names)) != 3):
             msg = f'joint_names must be 3 distinct non-empty strings, got {self.joint_names!r}'
             raise ScenarioError(msg)
         object.__setattr__(self, 'joint_names', names)
@@ -205,7 +211,8 @@ class Scenario:
         """
         if 'max_speed' in changes:
             speed = changes.pop('max_speed')
-            changes['limits'] = dataclasses.replace(changes.get('limits', self.limits), max_speed=speed)
+            limits = changes.get('limits', self.limits)
+            changes['limits'] = dataclasses.replace(limits, max_speed=speed)
         return dataclasses.replace(self, **changes)
 
 
@@ -214,7 +221,9 @@ _GEOMETRY_KEYS = {'shoulder_height', 'upper_arm', 'forearm', 'elbow'}
 _LIMIT_KEYS = {'max_speed', 'joint_velocity', 'joint_acceleration'}
 
 
-def _section(data: Mapping[str, Any], key: str, allowed: set[str], required: set[str]) -> Mapping[str, Any]:
+def _section(
+    data: Mapping[str, Any], key: str, allowed: set[str], required: set[str]
+) -> Mapping[str, Any]:
     value = data[key] if key else data
     where = f'{key}.' if key else ''
     if not isinstance(value, Mapping):
@@ -251,7 +260,8 @@ def scenario_from_dict(data: Mapping[str, Any], *, name: str | None = None) -> S
     ScenarioError
         Unknown, missing or invalid field; the message names it and its value.
     """
-    top = _section(data, '', _TOP_KEYS, {'period', 'geometry', 'waypoints', 'corner_radii', 'limits'})
+    required = {'period', 'geometry', 'waypoints', 'corner_radii', 'limits'}
+    top = _section(data, '', _TOP_KEYS, required)
     geo = _section(top, 'geometry', _GEOMETRY_KEYS, {'shoulder_height', 'upper_arm', 'forearm'})
     lim = _section(top, 'limits', _LIMIT_KEYS, _LIMIT_KEYS)
     geo_args = {k: _number(f'geometry.{k}', geo[k], positive=k != 'shoulder_height')
