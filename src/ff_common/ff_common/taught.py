@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from ff_common.validation import check_trajectory
 
 __all__ = ['TaughtData', 'TrajectoryError', 'DifferentialInput', 'max_differential_input',
-           'from_joint_trajectory', 'GRID_TOLERANCE']
+           'from_joint_trajectory', 'from_arrays', 'GRID_TOLERANCE']
 
 #: A point whose time_from_start is within this many seconds of n*T counts as
 #: on the grid; a trajectory entirely on the grid is taken as it is.
@@ -124,41 +124,7 @@ def _duration_s(d: Any) -> float:
     return float(d.sec) + 1e-9 * float(d.nanosec)
 
 
-def from_joint_trajectory(msg: Any, period: float, *,
-                          expected_joints: Sequence[str] = ()) -> TaughtData:
-    """Validate a JointTrajectory and return it as taught data on the T grid.
-
-    Parameters
-    ----------
-    msg : trajectory_msgs/msg/JointTrajectory or alike
-        ``joint_names`` and ``points[i].positions`` / ``time_from_start``.
-    period : float
-        Sample period T in s.
-    expected_joints : sequence of str, optional
-        If given, the trajectory must name exactly these joints (any order);
-        columns are returned in this order.
-
-    Returns
-    -------
-    TaughtData
-
-    Raises
-    ------
-    TrajectoryError
-        Fewer than 2 points, empty, duplicate or unknown joint names, a point
-        whose positions length differs from ``joint_names``, a non-finite
-        position, or non-increasing time_from_start.
-
-    Notes
-    -----
-    A trajectory whose points all lie on the grid ``t_0 + n T`` (within
-    :data:`GRID_TOLERANCE`) with no gaps is used as it is. Any other
-    trajectory is linearly interpolated onto that grid, the way a
-    joint_trajectory_controller interpolates between points; the result
-    ends on the last point's time rounded down to the grid.
-    """
-    names = tuple(msg.joint_names)
-    points = list(msg.points)
+def _check_names(names: tuple[str, ...], expected_joints: Sequence[str]) -> None:
     if not names:
         raise TrajectoryError('joint_names is empty')
     if len(set(names)) != len(names):
@@ -171,45 +137,153 @@ def from_joint_trajectory(msg: Any, period: float, *,
             msg_ = (f'joint_names {list(names)} do not match the configured joints '
                     f'{list(expected_joints)}: unknown {unknown}, missing {missing}')
             raise TrajectoryError(msg_)
-    if len(points) < 2:
-        raise TrajectoryError(f'points must hold at least 2 samples, got {len(points)}')
-    positions = np.empty((len(points), len(names)))
-    times = np.empty(len(points))
-    for i, pt in enumerate(points):
-        if len(pt.positions) != len(names):
-            msg_ = (f'points[{i}].positions has {len(pt.positions)} values, '
-                    f'joint_names has {len(names)}')
-            raise TrajectoryError(msg_)
-        positions[i] = pt.positions
-        times[i] = _duration_s(pt.time_from_start)
-    bad = np.argwhere(~np.isfinite(positions))
-    if bad.size:
-        i, j = bad[0]
-        msg_ = f'points[{i}].positions[{j}] ({names[j]}) is not finite: {positions[i, j]!r}'
+
+
+def _check_count(n_points: int, max_samples: int | None) -> None:
+    if n_points < 2:
+        raise TrajectoryError(f'points must hold at least 2 samples, got {n_points}')
+    if max_samples is not None and n_points > max_samples:
+        msg_ = (f'points has {n_points} samples, more than max_samples = {max_samples}; '
+                f'raise max_samples or send a shorter trajectory')
         raise TrajectoryError(msg_)
-    steps = np.diff(times)
+
+
+def _point_field(points: Sequence[Any], field: str, joints: int, *,
+                 optional: bool) -> NDArray[np.float64] | None:
+    """(N, J) array of ``points[i].<field>``; None if optional and empty in every point."""
+    sizes = [len(getattr(pt, field)) for pt in points]
+    if optional and not any(sizes):
+        return None
+    for i, size in enumerate(sizes):
+        if size != joints:
+            empty_ok = ' (or empty in every point)' if optional else ''
+            msg_ = (f'points[{i}].{field} has {size} values, joint_names has {joints}'
+                    f'{empty_ok}')
+            raise TrajectoryError(msg_)
+    out = np.empty((len(points), joints))
+    for i, pt in enumerate(points):
+        out[i] = getattr(pt, field)
+    return out
+
+
+def from_joint_trajectory(msg: Any, period: float, *, expected_joints: Sequence[str] = (),
+                          max_samples: int | None = None) -> TaughtData:
+    """Validate a JointTrajectory and return it as taught data on the T grid.
+
+    Parameters
+    ----------
+    msg : trajectory_msgs/msg/JointTrajectory or alike
+        ``joint_names`` and ``points[i].positions`` / ``velocities`` /
+        ``accelerations`` / ``time_from_start``.
+    period : float
+        Sample period T in s.
+    expected_joints : sequence of str, optional
+        If given, the trajectory must name exactly these joints (any order);
+        columns are returned in this order.
+    max_samples : int, optional
+        Largest accepted number of points (and of resampled samples); checked
+        before anything is converted.
+
+    Returns
+    -------
+    TaughtData
+
+    Raises
+    ------
+    TrajectoryError
+        Fewer than 2 or more than ``max_samples`` points, empty, duplicate or
+        unknown joint names, a point whose positions length differs from
+        ``joint_names``, velocities or accelerations that are neither empty in
+        every point nor of that length, a non-finite value, or non-increasing
+        time_from_start.
+
+    Notes
+    -----
+    A trajectory whose points all lie on the grid ``t_0 + n T`` (within
+    :data:`GRID_TOLERANCE`) with no gaps is used as it is. Any other
+    trajectory is linearly interpolated onto that grid; the result ends on
+    the last point's time rounded down to the grid.
+    """
+    names = tuple(msg.joint_names)
+    points = msg.points
+    _check_names(names, expected_joints)
+    _check_count(len(points), max_samples)
+    positions = _point_field(points, 'positions', len(names), optional=False)
+    assert positions is not None
+    velocities = _point_field(points, 'velocities', len(names), optional=True)
+    accelerations = _point_field(points, 'accelerations', len(names), optional=True)
+    times = np.array([_duration_s(pt.time_from_start) for pt in points])
+    return from_arrays(names, times, positions, period, velocities=velocities,
+                       accelerations=accelerations, expected_joints=expected_joints,
+                       max_samples=max_samples)
+
+
+def _check_finite_field(field: str, values: NDArray[np.float64] | None,
+                        names: tuple[str, ...]) -> None:
+    if values is None:
+        return
+    bad = np.argwhere(~np.isfinite(values))
+    if bad.size:
+        i, j = (int(k) for k in bad[0])
+        msg_ = f'points[{i}].{field}[{j}] ({names[j]}) is not finite: {values[i, j]!r}'
+        raise TrajectoryError(msg_)
+
+
+def from_arrays(joint_names: Sequence[str], times: npt.ArrayLike, positions: npt.ArrayLike,
+                period: float, *, velocities: npt.ArrayLike | None = None,
+                accelerations: npt.ArrayLike | None = None,
+                expected_joints: Sequence[str] = (),
+                max_samples: int | None = None) -> TaughtData:
+    """:func:`from_joint_trajectory` for a trajectory already held as arrays.
+
+    ``times`` (N,) [s] are the points' time_from_start, ``positions``,
+    ``velocities`` and ``accelerations`` (N, J) [rad, rad/s, rad/s^2] (the
+    latter two may be None: not given). Same checks, same errors, same grid.
+    """
+    names = tuple(joint_names)
+    _check_names(names, expected_joints)
+    pos = np.asarray(positions, dtype=float)
+    t = np.asarray(times, dtype=float)
+    _check_count(pos.shape[0], max_samples)
+    if pos.ndim != 2 or pos.shape[1] != len(names) or t.shape != (pos.shape[0],):
+        msg_ = (f'positions must have shape (N, {len(names)}) and times (N,), got '
+                f'{pos.shape} and {t.shape}')
+        raise TrajectoryError(msg_)
+    for field, values in (('positions', pos), ('velocities', velocities),
+                          ('accelerations', accelerations)):
+        _check_finite_field(field, None if values is None else np.asarray(values, dtype=float),
+                            names)
+    steps = np.diff(t)
     if np.any(steps <= 0):
         i = int(np.argmax(steps <= 0)) + 1
-        msg_ = (f'points[{i}].time_from_start must increase: {times[i]!r} s after '
-                f'{times[i - 1]!r} s')
+        msg_ = (f'points[{i}].time_from_start must increase: {t[i]!r} s after '
+                f'{t[i - 1]!r} s')
         raise TrajectoryError(msg_)
     if expected_joints:
-        order = [names.index(n) for n in expected_joints]
-        positions = positions[:, order]
+        pos = pos[:, [names.index(n) for n in expected_joints]]
         names = tuple(expected_joints)
+    return _on_grid(names, t, pos, float(period), max_samples)
 
+
+def _on_grid(names: tuple[str, ...], times: NDArray[np.float64],
+             positions: NDArray[np.float64], period: float,
+             max_samples: int | None) -> TaughtData:
     t0 = float(times[0])
     k = (times - t0) / period
     on_grid = np.all(np.abs(k - np.round(k)) * period <= GRID_TOLERANCE) \
         and np.array_equal(np.round(k), np.arange(len(times)))
     if on_grid:
-        return TaughtData(names, float(period), positions, t0, resampled=False)
+        return TaughtData(names, period, positions, t0, resampled=False)
     n = int(math.floor((times[-1] - t0) / period + 1e-9)) + 1
     if n < 2:
         msg_ = (f'points span {times[-1] - t0!r} s, shorter than one period '
                 f'({period!r} s)')
         raise TrajectoryError(msg_)
+    if max_samples is not None and n > max_samples:
+        msg_ = (f'points span {times[-1] - t0!r} s, {n} samples at T = {period!r} s, more '
+                f'than max_samples = {max_samples}')
+        raise TrajectoryError(msg_)
     grid = t0 + period * np.arange(n)
     resampled = np.column_stack([np.interp(grid, times, positions[:, j])
                                  for j in range(len(names))])
-    return TaughtData(names, float(period), resampled, t0, resampled=True)
+    return TaughtData(names, period, resampled, t0, resampled=True)
