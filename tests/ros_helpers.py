@@ -100,3 +100,28 @@ def trajectory_msg(positions: np.ndarray, period: float = 0.002,
             positions=[float(v) for v in row],
             time_from_start=Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)))
     return msg
+
+
+class FakeRobot:
+    """A stand-in for a cell's joint_state_broadcaster: publishes ``positions`` (settable)
+    on ``joint_states`` every ``period`` seconds from ``node`` (spun by the Graph)."""
+
+    def __init__(self, node: Any, names: tuple[str, ...] = ('joint1', 'joint2'),
+                 positions: Any = (0.0, 0.2), period: float = 0.01) -> None:
+        from sensor_msgs.msg import JointState
+
+        self._msg_type = JointState
+        self.node = node
+        self.names = list(names)
+        self.positions = [float(p) for p in positions]
+        self.pub = node.create_publisher(JointState, 'joint_states', 10)
+        self.timer = node.create_timer(period, self._tick)
+
+    def _tick(self) -> None:
+        msg = self._msg_type(name=self.names, position=self.positions)
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        self.pub.publish(msg)
+
+    def silence(self) -> None:
+        """Stop publishing (the feedback goes stale)."""
+        self.timer.cancel()

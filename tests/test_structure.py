@@ -282,7 +282,7 @@ def _stream_through(node: Path, env: dict[str, str], log_path: Path, graph, r):
     from trajectory_msgs.msg import JointTrajectory
 
     from ff_compensator.node import TAUGHT_QOS       # imports only ff_common and ROS
-    from ros_helpers import trajectory_msg
+    from ros_helpers import FakeRobot, trajectory_msg
 
     got: list[JointState] = []
     with log_path.open('w') as log:
@@ -298,6 +298,7 @@ def _stream_through(node: Path, env: dict[str, str], log_path: Path, graph, r):
                     time.sleep(0.02)
 
             probe = graph.node('probe')
+            FakeRobot(probe, positions=r[0])        # the cell's joint_states: at rest on r[0]
             probe.create_subscription(JointState, 'modified_taught_data', got.append,
                                       QoSProfile(depth=1000,
                                                  reliability=ReliabilityPolicy.RELIABLE))

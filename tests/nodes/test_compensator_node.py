@@ -19,7 +19,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from ros_helpers import ramp_trajectory, trajectory_msg, wait_for
+from ros_helpers import FakeRobot, ramp_trajectory, trajectory_msg, wait_for
 from ff_compensator.compensator import compensate
 from ff_compensator.node import TAUGHT_QOS, CompensatorNode
 from ff_compensator.pole_selection import select_pole_for_trajectory
@@ -33,6 +33,8 @@ def _setup(graph, **params):
     overrides += [Parameter(k, value=v) for k, v in params.items()]
     comp = graph.add(CompensatorNode(context=graph.context, parameter_overrides=overrides))
     probe = graph.node('probe')
+    FakeRobot(probe, positions=ramp_trajectory(2)[0])      # the robot rests on r[0]
+    wait_for(lambda: not comp.feedback.unknown(['joint1', 'joint2']), what='joint_states')
     got: list[JointState] = []
     diags: list[DiagnosticStatus] = []
     probe.create_subscription(JointState, 'modified_taught_data', got.append, STREAM_QOS)
@@ -45,8 +47,10 @@ def _setup(graph, **params):
 
 
 def test_streams_every_sample_equal_to_compensate(graph):
+    # catch_up keeps the stamps on the original grid t0 + nT even if this loaded machine
+    # stalls the stream (the default, shift, re-times the rest: tests/core/test_deadline.py).
     r = ramp_trajectory(400)
-    comp, pub, got, _ = _setup(graph)
+    comp, pub, got, _ = _setup(graph, on_stall='catch_up')
     pub.publish(trajectory_msg(r))
     wait_for(lambda: comp.last_stats is not None and len(got) >= r.shape[0], timeout=20,
              what='the whole stream')

@@ -15,6 +15,8 @@ names the field and the value.
 from __future__ import annotations
 
 import dataclasses
+import signal
+import threading
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
@@ -23,8 +25,9 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import InvalidParameterTypeException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 __all__ = ['declare_config', 'read_config_values', 'changed_values', 'spin_node',
            'stamp_from_ns', 'ns_from_stamp', 'diagnostic_array']
@@ -125,23 +128,40 @@ def spin_node(factory: Callable[[], Node], *, args: list[str] | None = None,
               config_errors: tuple[type[BaseException], ...] = (ValueError,)) -> None:
     """The body of every node's ``main(args=None)`` (Jazzy shutdown conventions).
 
-    Creates the node, spins it until Ctrl-C or an external shutdown, then
-    destroys it and calls ``rclpy.try_shutdown()``. Invalid start-up
-    parameters (``config_errors``, or a wrong parameter type) are logged as
-    one FATAL line naming the parameter and the value, and exit with code 2
-    instead of a traceback.
+    Creates the node and spins it until SIGINT, SIGTERM or an external
+    shutdown, then destroys it and calls ``rclpy.try_shutdown()``. Invalid
+    start-up parameters (``config_errors``, or a wrong parameter type) are
+    logged as one FATAL line naming the parameter and the value, and exit with
+    code 2 instead of a traceback.
+
+    Notes
+    -----
+    rclpy's own signal handler shuts the context down at once on Ctrl-C, so a
+    node could no longer publish. Here SIGINT and SIGTERM only end the spin
+    loop (within 0.1 s): ``destroy_node`` then runs with the context alive, so
+    a node that commands a joint ends its stream with a controlled stop
+    before it goes away, and nothing prints a traceback.
     """
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
+    executor = SingleThreadedExecutor()
     try:
         node = factory()
-        rclpy.spin(node)
+        executor.add_node(node)
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (*config_errors, InvalidParameterTypeException) as exc:
         rclpy.logging.get_logger('main').fatal(f'invalid parameters: {exc}')
         raise SystemExit(2) from None
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        executor.shutdown(timeout_sec=0.5)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -1,24 +1,51 @@
 """ROS 2 wiring of the feedforward compensator (``ros2 run ff_compensator node``).
 
-Takes ``taught_data`` (trajectory_msgs/JointTrajectory), selects the pole at
-start-up and computes the modified taught data offline
-(:func:`ff_compensator.prepare.prepare`), then streams one
-sensor_msgs/JointState per sample on ``modified_taught_data`` every T from a
-deadline thread (:class:`ff_common.deadline.DeadlineStreamer`). All
-numerics live in the ROS-free modules; this file only wires topics,
-services and parameters to them.
+A managed (lifecycle) node. It takes a trajectory_msgs/JointTrajectory on
+``taught_data``, reads the robot's ``joint_states``, selects the pole and
+computes the modified taught data offline (:func:`ff_compensator.prepare.prepare`,
+from the robot's actual start state, on a worker thread so that the executor
+keeps answering), then streams one sensor_msgs/JointState per sample on
+``modified_taught_data`` every T from a deadline thread
+(:class:`ff_common.deadline.DeadlineStreamer`).
+
+The cell contract (DESIGN.md 3) it keeps:
+
+* nothing starts unless ``joint_states`` knows every joint of the trajectory,
+  is fresher than ``feedback_timeout`` and puts the robot within
+  ``start_tolerance`` of r[0] (or, with ``approach``, a smooth approach is
+  prepended);
+* while streaming, a watchdog ends the stream on stale feedback, a path error
+  |r - y| beyond ``path_tolerance``, or the loss of every subscriber of the
+  command stream, with an ERROR on /diagnostics naming the cause;
+* every early end (``~/stop``, the watchdog, a stall under
+  ``on_stall: abort``, deactivation, SIGINT/SIGTERM) is a controlled stop
+  (:func:`ff_compensator.stopping.plan_stop`), never a frozen or jumping command.
+
+Lifecycle: configure reads and checks the parameters; activate accepts
+trajectories and streams; deactivate stops the stream (controlled) and
+refuses trajectories; cleanup forgets the prepared trajectory. With
+``autostart`` (default) the node configures and activates itself, so
+``ros2 run ff_compensator node`` works alone. All numerics live in the
+ROS-free modules; this file only wires topics, services and parameters.
 """
 
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import replace
 from typing import Any
 
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from ff_common.deadline import DeadlineStreamer, StreamStats
+from ff_common.ros import (changed_values, declare_config, diagnostic_array,
+                           read_config_values, spin_node, stamp_from_ns)
+from ff_common.taught import from_joint_trajectory
+from numpy.typing import NDArray
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
@@ -26,15 +53,12 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from ff_common.deadline import DeadlineStreamer, StreamStats
-from ff_common.ros import (changed_values, declare_config, diagnostic_array,
-                           read_config_values, spin_node, stamp_from_ns)
-from ff_common.taught import from_joint_trajectory
-
 from .config import CompensatorConfig, ConfigError, validate
+from .feedback import FeedbackError, JointFeedback, path_violation
 from .prepare import Prepared, format_summary, prepare, summary_rows
+from .stopping import StopPlan, plan_stop, stop_profile
 
-__all__ = ['CompensatorNode', 'main', 'TAUGHT_QOS']
+__all__ = ['CompensatorNode', 'main', 'TAUGHT_QOS', 'FEEDBACK_QOS']
 
 #: taught_data is a one-shot, whole trajectory: reliable, and transient_local
 #: so a compensator started after the planner still receives it (depth 1:
@@ -42,6 +66,20 @@ __all__ = ['CompensatorNode', 'main', 'TAUGHT_QOS']
 TAUGHT_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL,
                         history=HistoryPolicy.KEEP_LAST)
+
+#: joint_states: best effort matches both reliable and best-effort publishers (a
+#: joint_state_broadcaster publishes reliable; many drivers best effort); only the
+#: latest state matters.
+FEEDBACK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
+                          durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+
+#: The watchdog looks at the feedback every this many samples (20 ms at 2 ms).
+WATCH_EVERY = 10
+#: The controlled stop is checked against this many of the last commands sent
+#: (the servo loop forgets its past within eta ~ 0.12 s; 2 s is ample).
+STOP_HISTORY = 1000
+#: Samples of rest streamed after a controlled stop reaches rest (0.1 s at 2 ms).
+STOP_HOLD = 50
 
 # name: (description, read_only); defaults and types come from CompensatorConfig.
 _PARAMS: dict[str, tuple[str, bool]] = {
@@ -60,11 +98,23 @@ _PARAMS: dict[str, tuple[str, bool]] = {
     'start': ('on_taught_data | on_service (~/start)', False),
     'start_delay': ('delay between ready and the first sample [s]', False),
     'wait_for_subscribers': ('stream only once this many subscribers matched', False),
+    'feedback_timeout': ('joint_states older than this is stale [s]', False),
+    'start_tolerance': ('largest |y - r[0]| on any joint to start [rad]', False),
+    'approach': ('prepend a smooth approach from the actual position to r[0]', False),
+    'max_velocity': ('joint velocity limit of the approach [rad/s]', False),
+    'max_acceleration': ('joint acceleration limit of the approach and the stop [rad/s^2]',
+                         False),
+    'path_tolerance': ('largest |r - y| while streaming [rad], one or one per joint; 0 = off',
+                       False),
+    'on_stall': ('after a stall beyond stall_budget: shift | catch_up | abort', False),
+    'stall_budget': ('lateness that counts as a stall [s]', False),
+    'max_samples': ('largest accepted trajectory [samples]', False),
+    'autostart': ('configure and activate at start-up', True),
 }
 _DEFAULTS = CompensatorConfig()
 
 
-class CompensatorNode(Node):  # type: ignore[misc]  # rclpy ships no type information
+class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no type information
     """Select the feedforward pole for each taught trajectory and stream u every T.
 
     Parameters
@@ -72,7 +122,8 @@ class CompensatorNode(Node):  # type: ignore[misc]  # rclpy ships no type inform
     node_name : str
         Default ``'ff_compensator'``.
     **kwargs
-        Passed to :class:`rclpy.node.Node` (e.g. ``parameter_overrides``, ``context``).
+        Passed to :class:`rclpy.lifecycle.LifecycleNode` (e.g.
+        ``parameter_overrides``, ``context``).
     """
 
     def __init__(self, node_name: str = 'ff_compensator', **kwargs: Any) -> None:
@@ -86,30 +137,83 @@ class CompensatorNode(Node):  # type: ignore[misc]  # rclpy ships no type inform
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._lock = threading.Lock()
+        self.feedback = JointFeedback(self.cfg.feedback_timeout)
         self.prepared: Prepared | None = None
         self.streamer: DeadlineStreamer | None = None
         self.last_stats: StreamStats | None = None
+        self.stop_plan: StopPlan | None = None
         self.streams_completed = 0
-        self._last_error = ''
+        self.active = False
+        self._worker: threading.Thread | None = None
+        self._rows: NDArray[np.float64] = np.zeros((0, 0))
+        self._tail_start = 0
+        self._selection_status: tuple[bytes, str, list[tuple[str, str]]] = (
+            DiagnosticStatus.OK, 'waiting for taught_data', [])
+        self._abort_reason = ''
+        self._pending_abort = ''
+        self._stream_prep: Prepared | None = None
+        self._waiting_timer: Timer | None = None
+        self._create_entities()
+        if self.cfg.autostart:
+            self.trigger_configure()
+            self.trigger_activate()
 
+    def _create_entities(self) -> None:
         # The command stream must survive a machine stall without loss: reliable,
         # keep_last sized by qos_depth samples (default 2 s at 2 ms).
         stream_qos = QoSProfile(depth=self.cfg.qos_depth, reliability=ReliabilityPolicy.RELIABLE,
                                 durability=DurabilityPolicy.VOLATILE,
                                 history=HistoryPolicy.KEEP_LAST)
-        self.command_pub = self.create_publisher(JointState, 'modified_taught_data', stream_qos)
+        self.command_pub = self.create_lifecycle_publisher(JointState, 'modified_taught_data',
+                                                           stream_qos)
         mirror = self.get_parameter('mirror_topic').value
-        self.mirror_pub = (self.create_publisher(Float64MultiArray, mirror, stream_qos)
+        self.mirror_pub = (self.create_lifecycle_publisher(Float64MultiArray, mirror, stream_qos)
                            if mirror else None)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(JointTrajectory, 'taught_data', self._on_taught_data, TAUGHT_QOS)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_states, FEEDBACK_QOS)
         self.create_service(Trigger, '~/start', self._on_start)
         self.create_service(Trigger, '~/stop', self._on_stop)
-        self._waiting_timer: Timer | None = None
         self.create_timer(1.0, self._publish_diagnostics)
+
+    # -- lifecycle ------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Read and check the parameters; make the feedback tracker."""
+        try:
+            self.cfg = validate(CompensatorConfig(**read_config_values(self, _DEFAULTS,
+                                                                       _PARAMS)))
+        except (ConfigError, TypeError) as exc:
+            self.get_logger().error(f'configure failed: {exc}')
+            return TransitionCallbackReturn.FAILURE
+        self.feedback = JointFeedback(self.cfg.feedback_timeout)
         self.get_logger().info(
-            f'ready: waiting for taught_data (selection={self.cfg.selection}, '
-            f'discretization={self.cfg.discretization}, w_max={self.cfg.w_max} rad/s)')
+            f'configured: selection={self.cfg.selection}, discretization='
+            f'{self.cfg.discretization}, w_max={self.cfg.w_max} rad/s')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Accept trajectories and stream."""
+        self.active = True
+        self.get_logger().info('active: waiting for taught_data')
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """End a running stream with a controlled stop, then refuse trajectories."""
+        self.active = False
+        self.end_stream('deactivated', wait=True)
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Forget the prepared trajectory."""
+        with self._lock:
+            self.prepared = None
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """End a running stream with a controlled stop."""
+        self.active = False
+        self.end_stream('shutdown', wait=True)
+        return TransitionCallbackReturn.SUCCESS
 
     # -- parameters -----------------------------------------------------------------
     def _on_set_parameters(self, params: list[rclpy.Parameter]) -> SetParametersResult:
@@ -121,45 +225,80 @@ class CompensatorNode(Node):  # type: ignore[misc]  # rclpy ships no type inform
         except (ConfigError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self.cfg = candidate
+        if 'feedback_timeout' in changes:
+            self.feedback.timeout = candidate.feedback_timeout
         self.get_logger().info(f'parameters changed (apply to the next trajectory): {changes}')
         return SetParametersResult(successful=True)
 
-    # -- taught data ----------------------------------------------------------------
+    # -- feedback and taught data ---------------------------------------------------
+    def _on_joint_states(self, msg: JointState) -> None:
+        problem = self.feedback.update(list(msg.name), list(msg.position), time.monotonic())
+        if problem:
+            self.get_logger().warn(f'{problem}; ignored', throttle_duration_sec=1.0)
+
     def _reject(self, what: str) -> None:
-        self._last_error = what
+        with self._lock:
+            self.prepared = None        # a later ~/start must not stream an older trajectory
+            self._selection_status = (DiagnosticStatus.ERROR, f'taught_data rejected: {what}', [])
         self.get_logger().error(f'taught_data rejected, nothing streamed: {what}')
-        self._publish_status(DiagnosticStatus.ERROR, f'taught_data rejected: {what}', [])
+        self._publish_status(*self._selection_status)
+
+    def busy(self) -> bool:
+        """True while a trajectory is being prepared or streamed."""
+        worker, streamer = self._worker, self.streamer
+        return bool((worker is not None and worker.is_alive())
+                    or (streamer is not None and streamer.running))
 
     def _on_taught_data(self, msg: JointTrajectory) -> None:
-        if self.streamer is not None and self.streamer.running:
-            self._reject('a stream is in progress; call ~/stop before sending a new trajectory')
+        if not self.active:
+            self._reject('the node is not active (lifecycle); activate it first')
             return
-        cfg = self.cfg
+        if self.busy():
+            self._reject('a trajectory is being prepared or streamed; call ~/stop first')
+            return
+        worker = threading.Thread(target=self._prepare_and_start, args=(msg, self.cfg),
+                                  name='ff_prepare', daemon=True)
+        self._worker = worker
+        worker.start()
+
+    def _prepare(self, msg: Any, cfg: CompensatorConfig) -> Prepared | None:
+        """Validate and prepare from the current feedback; None (rejected) on any defect."""
         try:
-            taught = from_joint_trajectory(msg, cfg.period, expected_joints=cfg.joint_names)
-            prep = prepare(taught, cfg)
-        except ValueError as exc:  # TrajectoryError, InfeasibleTrajectoryError, bad numbers
+            taught = from_joint_trajectory(msg, cfg.period, expected_joints=cfg.joint_names,
+                                           max_samples=cfg.max_samples)
+            start = self.feedback.positions(taught.joint_names, time.monotonic())
+            prep = prepare(taught, cfg, start=start)
+        except ValueError as exc:  # TrajectoryError, FeedbackError, StartStateError, infeasible
             self._reject(str(exc))
-            return
+            return None
         with self._lock:
             self.prepared = prep
-            self._last_error = ''
+            self._selection_status = _selection_status(prep)
+            self._abort_reason = ''
         self.get_logger().info(format_summary(summary_rows(prep)))
         if not prep.within_limit:
             self.get_logger().warn('the exact check predicts saturation: simulated peak |w| '
                                    f'exceeds w_max = {cfg.w_max} rad/s on some joint')
-        self._publish_status(*self._selection_status(prep))
         if taught.resampled:
             self.get_logger().warn(f'taught_data was not on the {cfg.period} s grid: '
                                    'linearly resampled')
-        if cfg.start == 'on_taught_data':
-            self.start_stream()
+        self._publish_status(*self._selection_status)
+        return prep
+
+    def _prepare_and_start(self, msg: Any, cfg: CompensatorConfig) -> None:
+        prep = self._prepare(msg, cfg)
+        if prep is not None and cfg.start == 'on_taught_data':
+            ok, message = self.start_stream()
+            if not ok:
+                self.get_logger().error(f'not streaming: {message}')
 
     # -- streaming ------------------------------------------------------------------
     def start_stream(self) -> tuple[bool, str]:
         """Start streaming the prepared commands; returns (started, message)."""
         with self._lock:
             prep = self.prepared
+            if not self.active:
+                return False, 'the node is not active (lifecycle)'
             if prep is None:
                 return False, 'no valid trajectory prepared'
             if self.streamer is not None and self.streamer.running:
@@ -176,114 +315,224 @@ class CompensatorNode(Node):  # type: ignore[misc]  # rclpy ships no type inform
 
     def _check_subscribers(self) -> None:
         if self.command_pub.get_subscription_count() >= self.cfg.wait_for_subscribers:
-            self.destroy_timer(self._waiting_timer)
+            if self._waiting_timer is not None:
+                self.destroy_timer(self._waiting_timer)
             self._waiting_timer = None
             if self.prepared is not None:
-                self._launch(self.prepared)
+                ok, message = self._launch(self.prepared)
+                if not ok:
+                    self.get_logger().error(f'not streaming: {message}')
 
     def _launch(self, prep: Prepared) -> tuple[bool, str]:
+        """Check the start state once more, then start the deadline thread."""
+        cfg = prep.config
         names = list(prep.taught.joint_names)
-        rows = prep.commands.tolist()   # Python floats: cheap per-sample message fill
+        try:
+            y = self.feedback.positions(names, time.monotonic())
+        except FeedbackError as exc:
+            return False, str(exc)
+        gap = np.abs(y - prep.commands[0])
+        if np.any(gap > cfg.start_tolerance):
+            j = int(np.argmax(gap))
+            return False, (f'the robot moved since the trajectory was prepared: {names[j]} is '
+                           f'{gap[j]:.6f} rad from the first command (start_tolerance '
+                           f'{cfg.start_tolerance:g} rad); send it again')
+        with self._lock:
+            self._rows, self._tail_start = prep.commands, prep.commands.shape[0]
+            self.stop_plan, self._abort_reason, self._pending_abort = None, '', ''
+            self._stream_prep = prep
+            streamer = DeadlineStreamer(cfg.period, prep.commands.shape[0],
+                                        self._publisher(prep), on_done=self._on_stream_done,
+                                        on_stall=cfg.on_stall, stall_budget=cfg.stall_budget,
+                                        stall_callback=self._on_stall)
+            self.streamer = streamer
+        streamer.start(delay=cfg.start_delay)
+        self.get_logger().info(f'streaming {prep.commands.shape[0]} samples on '
+                               f'{self.command_pub.topic_name} every {cfg.period * 1e3:g} ms')
+        return True, f'streaming {prep.commands.shape[0]} samples'
+
+    def _publisher(self, prep: Prepared) -> Any:
+        names = list(prep.taught.joint_names)
         pub, mirror = self.command_pub, self.mirror_pub
+        tolerance = np.asarray(prep.config.path_tolerance, dtype=float)
 
         def publish(n: int, due_ns: int) -> None:
+            if self._pending_abort:       # found after sample n - 1: stop from sample n on
+                cause, self._pending_abort = self._pending_abort, ''
+                self.abort(cause)
+            row = self._row(n).tolist()
             msg = JointState()
             msg.header.stamp = stamp_from_ns(due_ns)
             msg.name = names
-            msg.position = rows[n]
+            msg.position = row
             pub.publish(msg)
             if mirror is not None:
-                mirror.publish(Float64MultiArray(data=rows[n]))
+                mirror.publish(Float64MultiArray(data=row))
+            if n % WATCH_EVERY == 0 and self.stop_plan is None:
+                self._watch(n, prep, names, tolerance)
 
-        streamer = DeadlineStreamer(prep.config.period, len(rows), publish,
-                                    on_done=self._on_stream_done)
-        with self._lock:
-            self.streamer = streamer
-        streamer.start(delay=prep.config.start_delay)
-        self.get_logger().info(f'streaming {len(rows)} samples on {pub.topic_name} '
-                               f'every {prep.config.period * 1e3:g} ms')
-        return True, f'streaming {len(rows)} samples'
+        return publish
+
+    def _row(self, n: int) -> NDArray[np.float64]:
+        if n < self._tail_start:
+            row: NDArray[np.float64] = self._rows[n]
+            return row
+        assert self.stop_plan is not None
+        tail: NDArray[np.float64] = self.stop_plan.positions[n - self._tail_start]
+        return tail
+
+    def _watch(self, n: int, prep: Prepared, names: list[str],
+               tolerance: NDArray[np.float64]) -> None:
+        """The watchdog, on the stream thread after sample n: feedback, path error,
+        subscribers. A cause found here stops the stream from sample n + 1 on."""
+        try:
+            y = self.feedback.positions(names, time.monotonic())
+        except FeedbackError as exc:
+            self._pending_abort = f'feedback lost: {exc}'
+            return
+        violation = path_violation(prep.reference[min(n, prep.reference.shape[0] - 1)], y,
+                                   names, tolerance)
+        if violation is not None:
+            self._pending_abort = str(violation)
+        elif self.command_pub.get_subscription_count() == 0:
+            self._pending_abort = f'{self.command_pub.topic_name} lost every subscriber'
+
+    def _on_stall(self, n: int, lateness: float) -> None:
+        cfg = self.cfg
+        self.get_logger().warn(f'stream stalled {lateness * 1e3:.1f} ms before sample {n} '
+                               f'(stall_budget {cfg.stall_budget * 1e3:g} ms): '
+                               f'on_stall={cfg.on_stall}', throttle_duration_sec=1.0)
+        if cfg.on_stall == 'abort':
+            self.abort(f'stall of {lateness * 1e3:.1f} ms (on_stall: abort)')
+
+    def abort(self, cause: str) -> None:
+        """End the stream with a controlled stop and an ERROR naming ``cause``."""
+        self._abort_reason = cause
+        self.get_logger().error(f'stream aborted, stopping: {cause}')
+        self.end_stream(f'aborted: {cause}')
+        self._publish_diagnostics()
+
+    def end_stream(self, reason: str, *, wait: bool = False) -> tuple[bool, str]:
+        """Replace the rest of a running stream by a controlled stop to rest, then hold.
+
+        Returns (stopping, message). With ``wait`` the call returns once the
+        stop has been streamed (or after its duration and 1 s more).
+        """
+        streamer = self.streamer
+        if streamer is None or not streamer.running:
+            return False, 'not streaming'
+        if self.stop_plan is not None:
+            return True, 'already stopping'
+        prep = self._stream_prep
+        assert prep is not None
+        cfg = prep.config
+
+        def make_tail(n_next: int) -> int:
+            self._tail_start = n_next
+            if n_next < 2:             # at most u[0] was sent: the robot is at rest there
+                self.stop_plan = stop_profile(self._rows[0], np.zeros(self._rows.shape[1]),
+                                              cfg.period, cfg.max_acceleration)
+                return n_next
+            sent = self._rows[max(n_next - STOP_HISTORY, 0):n_next]
+            plan = plan_stop(sent, cfg.period, cfg.max_acceleration, kp=cfg.kp, kv=cfg.kv,
+                             w_max=cfg.w_max, hold=STOP_HOLD)
+            self.stop_plan = plan
+            return n_next + int(plan.positions.shape[0])
+
+        streamer.replace_tail(make_tail, reason)
+        plan = self.stop_plan
+        assert plan is not None
+        message = (f'stopping: at rest in {plan.duration * 1e3:.0f} ms '
+                   f'(from {np.max(np.abs(plan.velocity)):.4f} rad/s at '
+                   f'{cfg.max_acceleration:g} rad/s^2)')
+        self.get_logger().info(f'{reason}; {message}')
+        if wait:
+            streamer.join(plan.duration + STOP_HOLD * cfg.period + 1.0)
+        return True, message
 
     def _on_stream_done(self, stats: StreamStats) -> None:
         self.last_stats = stats
         streamer = self.streamer
         if streamer is not None and streamer.error is not None:
-            self.get_logger().error(f'stream aborted by an error: {streamer.error!r}')
+            self.get_logger().error(f'stream ended by an error: {streamer.error!r}')
         if stats.complete:
             self.streams_completed += 1
+        state = 'complete' if stats.complete else f'stopped ({stats.stop_reason or "stop"})'
         self.get_logger().info(
-            f'stream {"complete" if stats.complete else "stopped"}: '
-            f'{stats.published}/{stats.total} samples, {stats.late} late '
-            f'(> {stats.late_threshold * 1e3:g} ms), '
-            f'max lateness {stats.max_lateness * 1e3:.2f} ms, '
-            f'p99 {stats.percentile(99) * 1e3:.2f} ms')
-        self._publish_diagnostics()
+            f'stream {state}: {stats.published}/{stats.total} samples, {stats.late} late '
+            f'(> {stats.late_threshold * 1e3:g} ms), max lateness '
+            f'{stats.max_lateness * 1e3:.2f} ms, p99 {stats.percentile(99) * 1e3:.2f} ms, '
+            f'{stats.stalls} stall(s)')
+        if self.context.ok():
+            self._publish_diagnostics()
 
-    def _on_start(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+    def _on_start(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
         response.success, response.message = self.start_stream()
         return response
 
-    def _on_stop(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        streamer = self.streamer
-        if streamer is None or not streamer.running:
-            response.success, response.message = False, 'not streaming'
-        else:
-            streamer.stop()
-            streamer.join(1.0)
-            response.success = True
-            response.message = f'stopped after {streamer.stats.published} samples'
+    def _on_stop(self, request: Trigger.Request, response: Trigger.Response
+                 ) -> Trigger.Response:
+        response.success, response.message = self.end_stream('stop requested (~/stop)')
         return response
 
     # -- diagnostics ----------------------------------------------------------------
     def stream_rows(self) -> list[tuple[str, str]]:
-        """Stream timing as (key, value) strings."""
+        """Stream timing and state as (key, value) strings."""
         streamer = self.streamer
         if streamer is None:
             return [('state', 'idle')]
         s = streamer.stats
-        state = 'streaming' if streamer.running else ('complete' if s.complete else 'stopped')
-        return [('state', state), ('published', str(s.published)), ('total', str(s.total)),
+        if streamer.running:
+            state = 'stopping' if self.stop_plan is not None else 'streaming'
+        else:
+            state = 'complete' if s.complete else 'stopped'
+        rows = [('state', state), ('published', str(s.published)), ('total', str(s.total)),
                 ('late', str(s.late)), ('max lateness [ms]', f'{s.max_lateness * 1e3:.3f}'),
                 ('p99 lateness [ms]', f'{s.percentile(99) * 1e3:.3f}'),
+                ('stalls', str(s.stalls)), ('stall time [ms]', f'{s.stall_time * 1e3:.3f}'),
+                ('worst stall [ms]', f'{s.worst_stall * 1e3:.3f}'),
+                ('shifted [ms]', f'{s.shifted * 1e3:.3f}'), ('on_stall', self.cfg.on_stall),
                 ('streams completed', str(self.streams_completed))]
-
-    @staticmethod
-    def _selection_status(prep: Prepared) -> tuple[bytes, str, list[tuple[str, str]]]:
-        """(level, message, rows) of the selection.
-
-        WARN when the exact check predicts saturation, else OK.
-        """
-        text = f'mu = {prep.mu:.3f} 1/s' if prep.mu is not None else 'uncompensated'
-        if prep.within_limit:
-            return DiagnosticStatus.OK, text, summary_rows(prep)
-        return (DiagnosticStatus.WARN, text + ' (exact check: saturation expected)',
-                summary_rows(prep))
+        if s.stop_reason:
+            rows.append(('stop reason', s.stop_reason))
+        return rows
 
     def _publish_status(self, level: bytes, message: str, rows: list[tuple[str, str]],
                         topic: str = 'selection') -> None:
-        self.diag_pub.publish(diagnostic_array(self, level, topic, message, rows))
+        if self.context.ok():
+            self.diag_pub.publish(diagnostic_array(self, level, topic, message, rows))
 
     def _publish_diagnostics(self) -> None:
-        prep = self.prepared
-        if self._last_error:
-            self._publish_status(DiagnosticStatus.ERROR,
-                                 f'taught_data rejected: {self._last_error}', [])
-        elif prep is not None:
-            self._publish_status(*self._selection_status(prep))
-        else:
-            self._publish_status(DiagnosticStatus.OK, 'waiting for taught_data', [])
-        streamer = self.streamer
-        late = streamer is not None and streamer.stats.late > 0
+        self._publish_status(*self._selection_status)
         rows = self.stream_rows()
-        self._publish_status(DiagnosticStatus.WARN if late else DiagnosticStatus.OK,
-                             rows[0][1], rows, topic='stream')
+        stats = self.streamer.stats if self.streamer is not None else None
+        if self._abort_reason:
+            level, message = DiagnosticStatus.ERROR, f'aborted: {self._abort_reason}'
+        elif stats is not None and (stats.late or stats.stalls):
+            level, message = DiagnosticStatus.WARN, rows[0][1]
+        else:
+            level, message = DiagnosticStatus.OK, rows[0][1]
+        self._publish_status(level, message, rows, topic='stream')
 
     def destroy_node(self) -> None:
-        """Stop the stream thread before the node goes away."""
+        """End a running stream with a controlled stop before the node goes away."""
+        self.active = False
+        if self.context.ok():
+            self.end_stream('shutdown', wait=True)
         if self.streamer is not None:
             self.streamer.stop()
             self.streamer.join(1.0)
         super().destroy_node()
+
+
+def _selection_status(prep: Prepared) -> tuple[bytes, str, list[tuple[str, str]]]:
+    """(level, message, rows) of a selection: WARN when the exact check predicts saturation."""
+    text = f'mu = {prep.mu:.3f} 1/s' if prep.mu is not None else 'uncompensated'
+    if prep.within_limit:
+        return DiagnosticStatus.OK, text, summary_rows(prep)
+    return (DiagnosticStatus.WARN, text + ' (exact check: saturation expected)',
+            summary_rows(prep))
 
 
 def main(args: list[str] | None = None) -> None:
