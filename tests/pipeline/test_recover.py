@@ -20,13 +20,13 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosbags.rosbag2 import Reader
 from sensor_msgs.msg import JointState
 
-from ros_helpers import Graph, wait_for  # noqa: E402
+from ros_helpers import Graph, wait_for
 
-from ff_bringup.bag import TYPESTORE  # noqa: E402
-from ff_bringup.pipeline import executable, ros_args  # noqa: E402
-from ff_bringup.recover import main as recover_main  # noqa: E402
-from ff_bringup.recover import recover  # noqa: E402
-from ff_common.deadline import DeadlineStreamer  # noqa: E402
+from ff_bringup.bag import TYPESTORE
+from ff_bringup.pipeline import executable, ros_args
+from ff_bringup.recover import main as recover_main
+from ff_bringup.recover import recover
+from ff_common.deadline import DeadlineStreamer
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -57,7 +57,7 @@ def test_sigkilled_recorder_loses_at_most_one_flush_period(tmp_path):
             rec.kill()
         graph.close()
     assert not (bag / 'metadata.yaml').exists()     # the bag was never closed
-    with pytest.raises(Exception):
+    with pytest.raises(FileNotFoundError, match='metadata'):
         Reader(bag).open()                         # and cannot be opened as it is
 
     result = recover(bag, tmp_path / 'recovered')

@@ -26,6 +26,7 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import sys
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -42,11 +43,11 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,  
 
 from ros_helpers import Graph, wait_for  # noqa: E402
 
-from ff_bringup.bag import BagError  # noqa: E402
+from ff_bringup.bag import BagError, message_class  # noqa: E402
+from ff_bringup.bag_reader import ReplayOptions, load_selection, schedule_ns  # noqa: E402
+from ff_bringup.cli import split_ros_args, strip_ros_args  # noqa: E402
 from ff_bringup.pipeline import executable  # noqa: E402
-from ff_bringup.record import _msg_class  # noqa: E402
-from ff_bringup.replay import (ReplayNode, ReplayOptions, load_selection,  # noqa: E402
-                               qos_profile_from_bag, schedule_ns, split_ros_args)
+from ff_bringup.replay_node import ReplayNode, qos_profile_from_bag  # noqa: E402
 
 MEDIAN_TOL = 5e-3     # s, median |err| of the receive times
 SPAN_TOL = 0.02       # relative, replayed span of /modified_taught_data
@@ -76,7 +77,7 @@ class Probe:
         self.node = graph.node('replay_probe')
         self.got: dict[str, list[tuple[bytes, int]]] = defaultdict(list)
         for topic, msgtype in topics.items():
-            self.node.create_subscription(_msg_class(msgtype), topic, self._cb(topic),
+            self.node.create_subscription(message_class(msgtype), topic, self._cb(topic),
                                           SUB_QOS, raw=True)
 
     def _cb(self, topic: str) -> Any:
@@ -94,7 +95,7 @@ class Probe:
 def _replay(bag: Path, *args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
     try:
         exe = executable('ff_bringup', 'replay')
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:  # not built or not sourced: any lookup error
         pytest.skip(f'workspace not built/sourced: {exc}')
     return subprocess.run([exe, str(bag), *args], capture_output=True, text=True,
                           timeout=timeout, env={**os.environ, 'PYTHONUNBUFFERED': '1'})
@@ -137,6 +138,24 @@ def test_schedule_and_argument_split():
         ReplayOptions(start_offset=-1.0)
     own, ros = split_ros_args(['b', '--remap', 'a:=c', '--ros-args', '-r', 'x:=y'])
     assert own == ['b', '--remap', 'a:=c'] and ros == ['--ros-args', '-r', 'x:=y']
+    # Several sections, each closed by '--' (or by the end of the line).
+    argv = ['--ros-args', '-p', 'a:=1', '--', 'bag', '--loop', '--ros-args', '-r', 'x:=y']
+    assert split_ros_args(argv) == (['bag', '--loop'],
+                                    ['--ros-args', '-p', 'a:=1', '--', '--ros-args', '-r', 'x:=y'])
+    assert strip_ros_args(argv) == ['bag', '--loop']
+    assert strip_ros_args(['bag', '--out', 'x:=y']) == ['bag', '--out', 'x:=y']   # not a remap
+
+
+def test_reader_and_command_line_import_no_rclpy():
+    code = ('import sys, ff_bringup.bag_reader, ff_bringup.cli, ff_bringup.replay, '
+            'ff_bringup.record_config; sys.exit(1 if "rclpy" in sys.modules else 0)')
+    assert subprocess.run([sys.executable, '-c', code], check=False).returncode == 0
+
+
+def test_message_class_names_a_bad_type():
+    assert message_class('sensor_msgs/msg/JointState').__name__ == 'JointState'
+    with pytest.raises(ValueError, match="msgtype must be package/kind/Name, got 'JointState'"):
+        message_class('JointState')
 
 
 # -- the executable -------------------------------------------------------------------
@@ -148,8 +167,9 @@ def test_replay_reproduces_sequence_and_timing(graph, demo_bag, recorded):
     for topic, (_, _, data) in recorded.items():
         if topic == '/parameter_events':
             continue  # every node of this process publishes there too
-        wait_for(lambda t=topic, n=len(data): len(probe.got[t]) >= n, timeout=5.0,
-                 what=f'{topic}: {len(data)} messages')
+        count = len(data)
+        wait_for(lambda t=topic, n=count: len(probe.got[t]) >= n, timeout=5.0,
+                 what=f'{topic}: {count} messages')
         assert probe.data(topic) == data, f'{topic}: sequence differs from the bag'
     median, span, expected = _timing(probe.times(STREAM), recorded[STREAM][1], 1.0)
     print(f'rate 1: median |err| {median * 1e3:.2f} ms, span {span:.4f} s vs {expected:.4f} s')
@@ -238,7 +258,7 @@ def test_replayed_taught_data_is_transient_local(graph, demo_bag, recorded):
     got: list[bytes] = []
     qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    late.create_subscription(_msg_class(recorded['/taught_data'][0]), '/taught_data',
+    late.create_subscription(message_class(recorded['/taught_data'][0]), '/taught_data',
                              got.append, qos, raw=True)
     wait_for(lambda: got, timeout=5.0, what='latched taught_data')
     assert got == recorded['/taught_data'][2]

@@ -228,7 +228,7 @@ def test_mu_m_has_lowest_rms_error_of_table1_poles_with_zoh():
     than -1500) does not hold: our -1500 saturates hard with zoh.
     """
     scenario = load_scenario(default_scenario_path())
-    taught = plan(scenario)
+    taught = plan(scenario).taught
     r, period = taught.positions, taught.period
     kv, kp, w_max = 150.0, 37.5, 0.7
     mu_m = select_pole_for_trajectory(r, w_max, kv, period).mu

@@ -1,1 +1,2 @@
-"""Pipeline runner, rosbag2 (MCAP) recorder, replay and report for the feedforward servo pipeline."""
+"""Pipeline runner, rosbag2 (MCAP) recorder, replay and report of the feedforward servo
+pipeline."""

@@ -18,11 +18,13 @@ Conventions of a pipeline bag:
   ``ff_pipeline.recorder`` (JSON: recorder version and settings).
 * MCAP chunks are zstd-compressed.
 
-This module imports no rclpy.
+This module imports no rclpy (:func:`message_class` imports a message
+package, e.g. ``sensor_msgs.msg``, which does not load rclpy either).
 """
 
 from __future__ import annotations
 
+import importlib
 import os
 import time
 from pathlib import Path
@@ -33,7 +35,7 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
 from rosbags.typesys import Stores, get_typestore
 
 __all__ = ['TYPESTORE', 'DEFAULT_TOPICS', 'CUSTOM_KEYS', 'qos_from_rclpy', 'BagError',
-           'default_bag_path']
+           'default_bag_path', 'message_class']
 
 #: Jazzy's message definitions (rosbag2 metadata version 9 stores their RIHS01 hashes).
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -59,6 +61,40 @@ def default_bag_path(prefix: str = 'run') -> str:
     """``$FF_BAGS_DIR`` (default ``./bags``) / ``<prefix>_<UTC timestamp>``."""
     base = os.environ.get('FF_BAGS_DIR', 'bags')
     return str(Path(base) / time.strftime(f'{prefix}_%Y%m%d_%H%M%S', time.gmtime()))
+
+
+def message_class(msgtype: str) -> Any:
+    """The installed Python class of a ROS message type, e.g. ``'sensor_msgs/msg/JointState'``.
+
+    Parameters
+    ----------
+    msgtype : str
+        ``package/msg/Name`` (or ``package/srv/Name``), as rosbag2 stores it.
+
+    Returns
+    -------
+    type
+        The generated message class (what ``create_publisher`` and
+        ``create_subscription`` take).
+
+    Raises
+    ------
+    ValueError
+        ``msgtype`` is not of the form ``package/kind/Name``.
+    ImportError, AttributeError
+        The message package is not installed, or has no such type.
+
+    Examples
+    --------
+    >>> message_class('std_msgs/msg/String').__name__
+    'String'
+    """
+    parts = msgtype.split('/')
+    if len(parts) != 3 or not all(parts):
+        msg = f'msgtype must be package/kind/Name, got {msgtype!r}'
+        raise ValueError(msg)
+    pkg, kind, name = parts
+    return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
 
 
 def _qos_time(duration: Any) -> QosTime:

@@ -13,12 +13,14 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
-import numpy as np
+from numpy.typing import NDArray
 
-from .pipeline import PipelineResult, run_pipeline
 from .bag import default_bag_path
+from .cli import command_line, strip_ros_args
+from .pipeline import PipelineResult, run_pipeline
 from .run_data import RunData, RunMetrics, evaluate, load_run
 
 __all__ = ['main', 'format_report']
@@ -39,7 +41,8 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument('--pole', type=float, default=0.0,
                         help='fixed pole mu [1/s] (< 0) instead of the selection')
     parser.add_argument('--w-max', type=float, default=0.7,
-                        help='control-input limit w_m [rad/s] of compensator and servo (default 0.7)')
+                        help='control-input limit w_m [rad/s] of compensator and servo '
+                             '(default 0.7)')
     parser.add_argument('--scenario', default='',
                         help='planner scenario YAML (default: the paper reference scenario)')
     parser.add_argument('--timeout', type=float, default=120.0,
@@ -52,10 +55,22 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     return args
 
 
-def _fmt_joints(values: np.ndarray, names: Sequence[str], scale: float = 1.0,
+def _fmt_joints(values: NDArray[Any], names: Sequence[str], scale: float = 1.0,
                 fmt: str = '.4f') -> str:
     return '  '.join(f'{n} {v * scale if scale != 1.0 else v:{fmt}}'
-                     for n, v in zip(names, values))
+                     for n, v in zip(names, values, strict=True))
+
+
+def _cartesian_lines(metrics: RunMetrics) -> list[str]:
+    """The Cartesian error lines in mm; none when the bag has no scenario."""
+    rms, mx = metrics.cartesian_rms, metrics.cartesian_max
+    c_rms, c_max = metrics.contour_rms, metrics.contour_max
+    if rms is None or mx is None or c_rms is None or c_max is None:
+        return []
+    return [(f'  Cartesian [mm]     RMS {rms * 1e3:.3f}  '
+             f'max {mx * 1e3:.3f}  (time-synchronous |p_r - p_y|)'),
+            (f'  contouring [mm]    RMS {c_rms * 1e3:.3f}  '
+             f'max {c_max * 1e3:.3f}  (distance to the reference path)')]
 
 
 def format_report(run: RunData, metrics: RunMetrics, result: PipelineResult | None = None) -> str:
@@ -81,11 +96,7 @@ def format_report(run: RunData, metrics: RunMetrics, result: PipelineResult | No
     lines.append('tracking (r - y):')
     lines.append(f'  RMS error [mrad]   {_fmt_joints(metrics.rms_error, names, 1e3, ".3f")}')
     lines.append(f'  max error [mrad]   {_fmt_joints(metrics.max_error, names, 1e3, ".3f")}')
-    if metrics.cartesian_rms is not None:
-        lines.append(f'  Cartesian [mm]     RMS {metrics.cartesian_rms * 1e3:.3f}  '
-                     f'max {metrics.cartesian_max * 1e3:.3f}  (time-synchronous |p_r - p_y|)')
-        lines.append(f'  contouring [mm]    RMS {metrics.contour_rms * 1e3:.3f}  '
-                     f'max {metrics.contour_max * 1e3:.3f}  (distance to the reference path)')
+    lines += _cartesian_lines(metrics)
     lines.append('control input:')
     lines.append(f'  peak |w| [rad/s]   {_fmt_joints(metrics.peak_w, names)}  '
                  f'(w_max {metrics.w_max:g})')
@@ -96,9 +107,7 @@ def format_report(run: RunData, metrics: RunMetrics, result: PipelineResult | No
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run ff_bringup demo``."""
-    from rclpy.utilities import remove_ros_args
-
-    args = _parse(remove_ros_args(list(sys.argv[1:] if argv is None else argv)))
+    args = _parse(strip_ros_args(command_line(argv)))
     bag = args.output or default_bag_path('demo')
     comp: dict[str, Any] = {'selection': args.selection, 'discretization': args.discretization,
                             'pole': args.pole, 'w_max': args.w_max}
@@ -118,7 +127,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'error: {result.error}', file=sys.stderr)
     try:
         run = load_run(bag)
-    except Exception as exc:  # noqa: BLE001 - reported, never a traceback
+    except Exception as exc:  # reported, never a traceback
         print(f'error: no usable bag at {bag}: {exc}', file=sys.stderr)
         return 1
     metrics = evaluate(run)

@@ -16,9 +16,10 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, TypeAlias
 
 __all__ = ['NodeSpec', 'PipelineResult', 'run_pipeline', 'executable', 'ros_args',
            'fresh_domain_env']
@@ -109,14 +110,20 @@ class _Monitor:
     """
 
     def __init__(self, env: Mapping[str, str]) -> None:
-        os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = env['ROS_AUTOMATIC_DISCOVERY_RANGE']
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
         self.rclpy = rclpy
         self.context = rclpy.Context()
-        rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        # The processes' domain, given to rcl directly: this process's environment is
+        # left alone. The discovery range has no rclpy init option: the processes get
+        # theirs from `env` (LOCALHOST unless the caller chose one), while this
+        # in-process monitor uses the calling process's own ROS_AUTOMATIC_DISCOVERY_RANGE
+        # (rcl's default, SUBNET, when unset). Both ranges reach peers on this host, so
+        # the monitor finds the processes either way; tools/with_env and the tests set
+        # LOCALHOST for the caller too.
+        rclpy.init(context=self.context, domain_id=int(env['ROS_DOMAIN_ID']),
+                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.node = rclpy.create_node('pipeline_monitor', context=self.context)
         self.stream: dict[str, str] = {}
         self.errors: list[str] = []
@@ -157,7 +164,12 @@ class _Monitor:
         self.rclpy.try_shutdown(context=self.context)
 
 
-def _stop(procs: Mapping[str, subprocess.Popen], names: list[str], timeout: float = 10.0) -> None:
+#: The running processes by node name.
+Processes: TypeAlias = dict[str, subprocess.Popen[bytes]]
+
+
+def _stop(procs: Mapping[str, subprocess.Popen[bytes]], names: list[str],
+          timeout: float = 10.0) -> None:
     for name in names:
         proc = procs[name]
         if proc.poll() is None:
@@ -170,6 +182,76 @@ def _stop(procs: Mapping[str, subprocess.Popen], names: list[str], timeout: floa
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+def _specs(bag: Path, compensator: Mapping[str, Any] | None, servo: Mapping[str, Any] | None,
+           planner: Mapping[str, Any] | None) -> list[NodeSpec]:
+    """The four processes in start order.
+
+    Subscribers first: the servo and the recorder, then the compensator (which waits for
+    both to match its command stream), then the planner that triggers the run.
+    """
+    return [
+        NodeSpec('servo_sim', 'servo_sim', 'node', {'mode': 'lockstep', **(servo or {})}),
+        NodeSpec('recorder', 'ff_bringup', 'record', {'output': str(bag)}),
+        NodeSpec('ff_compensator', 'ff_compensator', 'node',
+                 {'wait_for_subscribers': 2, 'start_delay': 0.5, **(compensator or {})}),
+        NodeSpec('trajectory_planner', 'trajectory_planner', 'node', dict(planner or {})),
+    ]
+
+
+def _start_all(specs: list[NodeSpec], procs: Processes, monitor: _Monitor, logs: Path,
+               env: Mapping[str, str]) -> str:
+    """Start ``specs`` in order into ``procs``; '' or why the run cannot start."""
+    for spec in specs:
+        if spec.name == 'trajectory_planner':
+            # The planner triggers the run: start it only once the recorder (and the
+            # servo) subscribe to everything the stream produces, or the bag would
+            # miss the first samples of a topic discovered late.
+            error = monitor.wait_for_subscribers(READY_SUBSCRIBERS, timeout=30.0)
+            if error:
+                return error
+        out = open(logs / f'{spec.name}.log', 'wb')  # noqa: SIM115 - closed by the child
+        procs[spec.name] = subprocess.Popen(
+            [executable(spec.package, spec.executable), *ros_args(spec.params)],
+            env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
+        out.close()
+    return ''
+
+
+def _follow(result: PipelineResult, monitor: _Monitor, procs: Processes, *, t_start: float,
+            timeout: float, progress: Callable[[str], None] | None) -> None:
+    """Spin the monitor until the run is complete, fails or times out; fill ``result``."""
+    logs = result.log_dir
+    last_report = 0.0
+    while not result.error and time.monotonic() - t_start < timeout:
+        monitor.spin_for(0.1)
+        s = monitor.stream
+        total = int(s.get('total', 0) or 0)
+        result.total, result.published = total, int(s.get('published', 0) or 0)
+        result.answered = monitor.answered
+        if monitor.errors:
+            result.error = monitor.errors[-1]
+            break
+        dead = [n for n, p in procs.items() if p.poll() is not None]
+        if dead:
+            result.error = f'process exited early: {", ".join(dead)} (logs in {logs})'
+            break
+        if progress is not None and time.monotonic() - last_report > 0.5:
+            last_report = time.monotonic()
+            state = s.get('state', 'starting')
+            progress(f'{state:>9}: {result.published}/{total or "?"} samples streamed, '
+                     f'{result.answered} answered by the servo')
+        if s.get('state') in ('complete', 'stopped') and monitor.answered >= total > 0:
+            result.completed = s.get('state') == 'complete'
+            break
+    else:
+        if not result.error:
+            result.error = f'timed out after {timeout:.0f} s (logs in {logs})'
+    s = monitor.stream
+    result.late = int(s.get('late', 0) or 0)
+    result.max_lateness_ms = float(s.get('max lateness [ms]', 0.0) or 0.0)
+    result.p99_lateness_ms = float(s.get('p99 lateness [ms]', 0.0) or 0.0)
 
 
 def run_pipeline(bag: str | Path, *, compensator: Mapping[str, Any] | None = None,
@@ -191,9 +273,19 @@ def run_pipeline(bag: str | Path, *, compensator: Mapping[str, Any] | None = Non
     log_dir : path, optional
         Where each process's output goes (default ``log/<bag name>``).
     env : mapping, optional
-        Environment of the processes (default :func:`fresh_domain_env`).
+        Environment of the processes (default :func:`fresh_domain_env`); this
+        process's own environment is not changed.
     progress : callable, optional
         Called with a one-line status about twice a second.
+
+    Returns
+    -------
+    PipelineResult
+
+    Raises
+    ------
+    FileExistsError
+        ``bag`` exists.
     """
     bag = Path(bag)
     if bag.exists():
@@ -201,62 +293,14 @@ def run_pipeline(bag: str | Path, *, compensator: Mapping[str, Any] | None = Non
     env = fresh_domain_env(env)
     logs = Path(log_dir) if log_dir is not None else Path('log') / bag.name
     logs.mkdir(parents=True, exist_ok=True)
-    # Subscribers first: the servo and the recorder, then the compensator (which waits for
-    # both to match its command stream), then the planner that triggers the run.
-    specs = [
-        NodeSpec('servo_sim', 'servo_sim', 'node', {'mode': 'lockstep', **(servo or {})}),
-        NodeSpec('recorder', 'ff_bringup', 'record', {'output': str(bag)}),
-        NodeSpec('ff_compensator', 'ff_compensator', 'node',
-                 {'wait_for_subscribers': 2, 'start_delay': 0.5, **(compensator or {})}),
-        NodeSpec('trajectory_planner', 'trajectory_planner', 'node', dict(planner or {})),
-    ]
     result = PipelineResult(bag=bag, log_dir=logs)
-    procs: dict[str, subprocess.Popen] = {}
+    procs: Processes = {}
     monitor = _Monitor(env)
     t_start = time.monotonic()
     try:
-        for spec in specs:
-            if spec.name == 'trajectory_planner':
-                # The planner triggers the run: start it only once the recorder (and the
-                # servo) subscribe to everything the stream produces, or the bag would
-                # miss the first samples of a topic discovered late.
-                result.error = monitor.wait_for_subscribers(READY_SUBSCRIBERS, timeout=30.0)
-                if result.error:
-                    break
-            out = open(logs / f'{spec.name}.log', 'wb')  # noqa: SIM115 - closed by the child
-            procs[spec.name] = subprocess.Popen(
-                [executable(spec.package, spec.executable), *ros_args(spec.params)],
-                env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
-            out.close()
-        last_report = 0.0
-        while not result.error and time.monotonic() - t_start < timeout:
-            monitor.spin_for(0.1)
-            s = monitor.stream
-            total = int(s.get('total', 0) or 0)
-            result.total, result.published = total, int(s.get('published', 0) or 0)
-            result.answered = monitor.answered
-            if monitor.errors:
-                result.error = monitor.errors[-1]
-                break
-            dead = [n for n, p in procs.items() if p.poll() is not None]
-            if dead:
-                result.error = f'process exited early: {", ".join(dead)} (logs in {logs})'
-                break
-            if progress is not None and time.monotonic() - last_report > 0.5:
-                last_report = time.monotonic()
-                state = s.get('state', 'starting')
-                progress(f'{state:>9}: {result.published}/{total or "?"} samples streamed, '
-                         f'{result.answered} answered by the servo')
-            if s.get('state') in ('complete', 'stopped') and monitor.answered >= total > 0:
-                result.completed = s.get('state') == 'complete'
-                break
-        else:
-            if not result.error:
-                result.error = f'timed out after {timeout:.0f} s (logs in {logs})'
-        s = monitor.stream
-        result.late = int(s.get('late', 0) or 0)
-        result.max_lateness_ms = float(s.get('max lateness [ms]', 0.0) or 0.0)
-        result.p99_lateness_ms = float(s.get('p99 lateness [ms]', 0.0) or 0.0)
+        result.error = _start_all(_specs(bag, compensator, servo, planner), procs, monitor,
+                                  logs, env)
+        _follow(result, monitor, procs, t_start=t_start, timeout=timeout, progress=progress)
         monitor.spin_for(0.5)    # let the recorder take the last samples
     finally:
         if procs:

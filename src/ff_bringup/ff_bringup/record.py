@@ -15,16 +15,26 @@
 * Durability: the open MCAP chunk is closed and flushed every
   ``flush_period`` seconds, so a recorder killed with SIGKILL loses at most
   the messages of that last period (see docs/bags.md for recovery).
+* Parameters (``output``, ``topics``, ``nodes``, ``flush_period``) are the
+  fields of :class:`ff_bringup.record_config.RecorderConfig`, declared with
+  :func:`ff_common.ros.declare_config` and validated by
+  :func:`ff_bringup.record_config.validate`, like the compensator's and the
+  servo's; an invalid one ends start-up with one FATAL line naming it.
 """
+
+# rclpy ships no type information, so its Node is Any to mypy: subclassing it is
+# the point of this module.
+# mypy: allow-subclassing-any
 
 from __future__ import annotations
 
-import importlib
 import json
+from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
-from rcl_interfaces.msg import ParameterDescriptor, ParameterEvent, ParameterType
+from rcl_interfaces.msg import ParameterEvent, SetParametersResult
 from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
@@ -33,18 +43,23 @@ from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.rosbag2.writer import WriterError
 
-from ff_common.ros import spin_node
+from ff_common.ros import changed_values, declare_config, read_config_values, spin_node
 
-from .bag import CUSTOM_KEYS, DEFAULT_TOPICS, TYPESTORE, default_bag_path, qos_from_rclpy
+from .bag import CUSTOM_KEYS, TYPESTORE, default_bag_path, message_class, qos_from_rclpy
+from .record_config import RecorderConfig, RecorderConfigError, validate
 
 __all__ = ['RecorderNode', 'main']
 
-PIPELINE_NODES = ('trajectory_planner', 'ff_compensator', 'servo_sim')
+# name: (description, read_only); defaults and types come from RecorderConfig.
+# All read-only: they fix the bag's path and content when it is opened.
+_PARAMS: dict[str, tuple[str, bool]] = {
+    'output': ('bag directory to create; empty = $FF_BAGS_DIR/run_<UTC time>', True),
+    'topics': ('topics to record', True),
+    'nodes': ('nodes whose parameters are stored in the bag', True),
+    'flush_period': ('close and flush the open MCAP chunk this often [s]', True),
+}
 
-
-def _msg_class(msgtype: str) -> Any:
-    pkg, kind, name = msgtype.split('/')
-    return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
+_DEFAULTS = RecorderConfig()
 
 
 class RecorderNode(Node):
@@ -56,31 +71,22 @@ class RecorderNode(Node):
         Default ``'recorder'``.
     **kwargs
         Passed to :class:`rclpy.node.Node`.
+
+    Raises
+    ------
+    RecorderConfigError
+        A parameter is invalid (the message names it and its value).
     """
 
     def __init__(self, node_name: str = 'recorder', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        strings = ParameterType.PARAMETER_STRING_ARRAY
-        self.declare_parameter('output', '', ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING, read_only=True,
-            description='bag directory to create; empty = $FF_BAGS_DIR/run_<UTC time>'))
-        self.declare_parameter('topics', list(DEFAULT_TOPICS), ParameterDescriptor(
-            type=strings, read_only=True, description='topics to record'))
-        self.declare_parameter('nodes', list(PIPELINE_NODES), ParameterDescriptor(
-            type=strings, read_only=True,
-            description='nodes whose parameters are stored in the bag'))
-        self.declare_parameter('flush_period', 1.0, ParameterDescriptor(
-            type=ParameterType.PARAMETER_DOUBLE, read_only=True,
-            description='close and flush the open MCAP chunk this often [s]'))
+        declare_config(self, _DEFAULTS, _PARAMS)
+        self.cfg = validate(RecorderConfig(**read_config_values(self, _DEFAULTS, _PARAMS)))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        output = self.get_parameter('output').value or default_bag_path()
-        self.path = Path(output)
-        self.topics = [t if t.startswith('/') else '/' + t
-                       for t in self.get_parameter('topics').value]
-        self.node_names = list(self.get_parameter('nodes').value)
-        flush_period = float(self.get_parameter('flush_period').value)
-        if not flush_period > 0:
-            raise ValueError(f'flush_period must be > 0 s, got {flush_period!r}')
+        self.path = Path(self.cfg.output or default_bag_path())
+        self.topics = self.cfg.topic_names
+        self.node_names = list(self.cfg.nodes)
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
@@ -93,8 +99,20 @@ class RecorderNode(Node):
         self.selection: dict[str, str] = {}
         self._param_requests: dict[str, Any] = {}
         self.create_timer(0.1, self._discover)
-        self.create_timer(flush_period, self._flush)
+        self.create_timer(self.cfg.flush_period, self._flush)
         self.get_logger().info(f'recording {", ".join(self.topics)} into {self.path}')
+
+    def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
+        """Validate a change like a start-up value (all are read-only today: rclpy refuses
+        those before this runs; the check keeps one reason for any that becomes writable)."""
+        changes = changed_values(params, _DEFAULTS, _PARAMS)
+        if not changes:
+            return SetParametersResult(successful=True)
+        try:
+            self.cfg = validate(replace(self.cfg, **changes))
+        except (RecorderConfigError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
 
     # -- topics -----------------------------------------------------------------------
     def _discover(self) -> None:
@@ -111,13 +129,15 @@ class RecorderNode(Node):
             latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
             qos = QoSProfile(
                 history=HistoryPolicy.KEEP_LAST, depth=max(1000, *(q.depth for q in offered)),
-                reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-                durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+                reliability=(ReliabilityPolicy.RELIABLE if reliable
+                             else ReliabilityPolicy.BEST_EFFORT),
+                durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
+                            else DurabilityPolicy.VOLATILE))
             try:
                 conn = self.writer.add_connection(
                     topic, msgtype, typestore=TYPESTORE,
                     offered_qos_profiles=[qos_from_rclpy(q) for q in offered])
-                cls = _msg_class(msgtype)
+                cls = message_class(msgtype)
             except (WriterError, KeyError, ImportError, AttributeError, ValueError) as exc:
                 self.get_logger().error(f'cannot record {topic} ({msgtype}): {exc}',
                                         throttle_duration_sec=5.0)
@@ -179,7 +199,9 @@ class RecorderNode(Node):
 
     def _on_get(self, name: str, names: list[str], future: Any) -> None:
         values = future.result().values
-        self.parameters[name] = {n: parameter_value_to_python(v) for n, v in zip(names, values)}
+        # A short answer leaves the missing names out (strict=False), never the node down.
+        self.parameters[name] = {n: parameter_value_to_python(v)
+                                 for n, v in zip(names, values, strict=False)}
         self.get_logger().info(f'stored {len(names)} parameters of /{name}')
 
     def _scenario_text(self) -> str | None:
@@ -236,7 +258,7 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Entry point of ``ros2 run ff_bringup record``."""
-    spin_node(RecorderNode, args=args, config_errors=(ValueError,))
+    spin_node(RecorderNode, args=args, config_errors=(RecorderConfigError,))
 
 
 if __name__ == '__main__':

@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Any
 
 import yaml
 from mcap.records import Channel, Message, Schema
@@ -31,6 +32,7 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
 from .bag import TYPESTORE, BagError
+from .cli import command_line, strip_ros_args
 
 __all__ = ['RecoveryResult', 'recover', 'main']
 
@@ -47,7 +49,7 @@ class RecoveryResult:
 
 def _qos_list(text: str) -> list[Qos]:
     """Parse rosbag2's offered_qos_profiles YAML (v9 names) into rosbags Qos."""
-    def when(d: dict) -> QosTime:
+    def when(d: dict[str, Any]) -> QosTime:
         return QosTime(sec=int(d.get('sec', 0)), nsec=int(d.get('nsec', 0)))
 
     out = []
@@ -103,7 +105,7 @@ def recover(bag: str | Path, output: str | Path) -> RecoveryResult:
                     channels[record.id] = record
                 elif isinstance(record, Message):
                     messages.append(record)
-        except Exception as exc:  # noqa: BLE001 - McapError, EOFError, zstd errors, ...
+        except Exception as exc:  # McapError, EOFError, zstd errors, ...
             # Any failure inside the stream means "the rest is damaged": keep what we have.
             stopped_at = f'{type(exc).__name__}: {exc}'
     if not channels:
@@ -132,11 +134,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run ff_bringup recover``."""
     parser = argparse.ArgumentParser(
         prog='ros2 run ff_bringup recover',
-        description='Salvage the complete chunks of a bag whose recorder was killed into a new bag.')
+        description='Salvage the complete chunks of a bag whose recorder was killed '
+                    'into a new bag.')
     parser.add_argument('bag', help='damaged bag directory (or its .mcap file)')
     parser.add_argument('output', nargs='?', default=None,
                         help='new bag directory (default: <bag>_recovered)')
-    args = parser.parse_args(argv)
+    args = parser.parse_args(strip_ros_args(command_line(argv)))
     output = args.output or f'{str(args.bag).rstrip("/")}_recovered'
     try:
         result = recover(args.bag, output)

@@ -17,9 +17,12 @@ bag:
 
 rosbag2 ignores extra files in a bag directory, so the bag stays playable.
 
-The module imports no rclpy and needs no ROS graph. (The text summary is
+The module imports no rclpy and needs no ROS graph. The selection numbers
+are :func:`ff_compensator.prepare.prepare`'s (:func:`run_selection`), the
+function the compensator runs at start-up. (The text summary is
 :func:`ff_bringup.demo.format_report`; it is imported when the text is
-formatted, and ``demo`` itself imports the recorder, which imports rclpy.)
+formatted, since ``demo`` is a program that runs a ROS graph, even though
+importing it loads no rclpy today.)
 
 Units: SI and radians (rad, rad/s, s, m); the figures show Cartesian errors
 in mm.
@@ -31,9 +34,10 @@ import argparse
 import json
 import math
 import sys
-from dataclasses import fields
+from collections.abc import Sequence
+from dataclasses import fields, replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -42,18 +46,18 @@ from ff_compensator.compensator import simulated_peak
 from ff_compensator.config import CompensatorConfig
 from ff_compensator.evaluation import cartesian_error
 from ff_compensator.pole_selection import (InfeasibleTrajectoryError, decay_horizon,
-                                           peak_control_input, select_pole_exact,
-                                           select_pole_for_trajectory)
-from ff_common.servo_model import simulate
-from ff_common.taught import max_differential_input
+                                           peak_control_input)
+from ff_compensator.prepare import Prepared, prepare
+from ff_common.taught import TaughtData, max_differential_input
 
 from .bag import BagError
+from .cli import command_line, strip_ros_args
 from .run_data import (RunData, RunMetrics, deceleration_window, evaluate, forward_kinematics,
                        load_run)
 
 __all__ = ['FIG8_NAME', 'FIG9_NAME', 'TEXT_NAME', 'JSON_NAME', 'recorded_config', 'run_pole',
-           'report_numbers', 'format_text', 'fig8_curves', 'plot_fig8', 'plot_fig9',
-           'write_report', 'main']
+           'run_selection', 'report_numbers', 'format_text', 'fig8_curves', 'plot_fig8',
+           'plot_fig9', 'write_report', 'main']
 
 FIG8_NAME = 'fig8_peak_vs_mu.png'
 FIG9_NAME = 'fig9_run.png'
@@ -109,53 +113,78 @@ def recorded_config(run: RunData) -> tuple[CompensatorConfig, list[str]]:
     return cfg, notes
 
 
-def run_pole(run: RunData, cfg: CompensatorConfig) -> tuple[float | None, str]:
-    """The pole the run's compensator used, and how it was found.
+def _taught(run: RunData) -> TaughtData:
+    return TaughtData(run.joint_names, run.period, run.taught)
 
-    The recorded selection summary's ``mu [1/s]`` (written with ``repr``, so
-    exact) when present; otherwise recomputed from the taught data with the
-    recorded configuration, as the compensator does at start-up.
+
+def _recorded_pole(run: RunData, cfg: CompensatorConfig) -> tuple[float | None, str] | None:
+    """(mu, source) from the bag's selection summary, or None when it holds none."""
+    sel = run.selection
+    text = str(sel.get('mu [1/s]', '')).strip()
+    if not text:
+        return None
+    if text.startswith('none'):
+        return None, 'none'
+    try:
+        return float(text), str(sel.get('selection', cfg.selection))
+    except ValueError:
+        return None
+
+
+def run_selection(run: RunData, cfg: CompensatorConfig) -> tuple[Prepared, str]:
+    """The run's selection, prepared as the compensator prepares it at start-up.
+
+    With the bag's recorded pole (the selection summary's ``mu [1/s]``,
+    written with ``repr``, so exact) when present: :func:`ff_compensator.prepare.prepare`
+    at that fixed pole (or with ``selection='none'`` for the uncompensated loop).
+    Otherwise ``prepare`` with the recorded configuration, which selects mu
+    again.
+
+    Parameters
+    ----------
+    run : RunData
+    cfg : CompensatorConfig
+        From :func:`recorded_config`.
 
     Returns
     -------
-    mu : float or None
-        In 1/s; None for the uncompensated loop (``selection='none'``).
+    prepared : Prepared
+        mu, eta, dr_m, the predicted (eq. 19) and simulated peaks [rad/s].
     source : str
-        'paper', 'exact', 'fixed' or 'none', with ' (recomputed)' appended
-        when the bag holds no selection summary.
+        How the run's mu was found: 'paper', 'exact', 'fixed' or 'none', with
+        ' (recomputed)' appended when the bag holds no selection summary.
+
+    Raises
+    ------
+    InfeasibleTrajectoryError
+        Recomputing the selection finds no pole within w_max.
     """
-    sel = run.selection
-    text = str(sel.get('mu [1/s]', '')).strip()
-    if text:
-        source = str(sel.get('selection', cfg.selection))
-        if text.startswith('none'):
-            return None, 'none'
-        try:
-            return float(text), source
-        except ValueError:
-            pass
-    kwargs = {} if cfg.mu_range is None else {'mu_range': cfg.mu_range}
-    if cfg.pole != 0.0:
-        return float(cfg.pole), 'fixed (recomputed)'
-    if cfg.selection == 'none':
-        return None, 'none (recomputed)'
-    if cfg.selection == 'exact':
-        res = select_pole_exact(run.taught, cfg.w_max, cfg.kv, cfg.kp, cfg.period,
-                                discretization=cfg.discretization, **kwargs)
-        return float(res.mu), 'exact (recomputed)'
-    res = select_pole_for_trajectory(run.taught, cfg.w_max, cfg.kv, cfg.period, cfg.p,
-                                     method='newton', **kwargs)
-    return float(res.mu), 'paper (recomputed)'
+    recorded = _recorded_pole(run, cfg)
+    if recorded is None:
+        prep = prepare(_taught(run), cfg)
+        return prep, f'{prep.source} (recomputed)'
+    mu, source = recorded
+    at_pole = (replace(cfg, selection='none', pole=0.0) if mu is None
+               else replace(cfg, pole=mu))
+    return prepare(_taught(run), at_pole), source
+
+
+def run_pole(run: RunData, cfg: CompensatorConfig) -> tuple[float | None, str]:
+    """The pole the run's compensator used [1/s] (None: uncompensated), and how it was found.
+
+    See :func:`run_selection`.
+    """
+    prep, source = run_selection(run, cfg)
+    return prep.mu, source
 
 
 def _paper_mu_m(run: RunData, cfg: CompensatorConfig) -> tuple[float | None, str]:
-    kwargs = {} if cfg.mu_range is None else {'mu_range': cfg.mu_range}
+    """mu_m of the paper criterion (eq. 22) for the run, or (None, why it is infeasible)."""
     try:
-        res = select_pole_for_trajectory(run.taught, cfg.w_max, cfg.kv, cfg.period, cfg.p,
-                                         method='newton', **kwargs)
+        prep = prepare(_taught(run), replace(cfg, selection='paper', pole=0.0))
     except InfeasibleTrajectoryError as exc:
         return None, str(exc)
-    return float(res.mu), ''
+    return prep.mu, ''
 
 
 def _window(run: RunData, window: tuple[float, float] | None) -> tuple[tuple[float, float], str]:
@@ -172,9 +201,56 @@ def _opt(value: float | None) -> float | None:
     return None if value is None or not math.isfinite(value) else float(value)
 
 
+def _window_sync_rms(run: RunData, metrics: RunMetrics, win: tuple[float, float]) -> float | None:
+    """RMS of the time-synchronous Cartesian error over ``win`` [m]; None without one."""
+    if metrics.cartesian_error is None:
+        return None
+    first = int(np.ceil(win[0] / run.period - 1e-9))
+    last = min(int(np.floor(win[1] / run.period + 1e-9)) + 1, metrics.cartesian_error.size)
+    s = metrics.cartesian_error[first:last]
+    return float(np.sqrt(np.mean(s * s))) if s.size else None
+
+
+def _selection_numbers(run: RunData, prep: Prepared, source: str, mu_m: float | None,
+                       w_max: float) -> dict[str, Any]:
+    """The selection's keys of report.json, in order; ``w_max`` [rad/s] is the servo's."""
+    cfg = prep.config
+    return {
+        'selection': source,
+        'discretization': cfg.discretization if prep.mu is not None else None,
+        'kv': cfg.kv, 'kp': cfg.kp, 'p': cfg.p, 'w_max': w_max,
+        'mu': prep.mu,
+        'mu_m': mu_m,
+        'eta': prep.eta,
+        'dr_m': prep.dr_max,
+        'dr_m_joint': run.joint_names[prep.dr_joint],
+        'dr_m_joint_index': prep.dr_joint,
+        'dr_m_sample': prep.dr_sample,
+        'dr_m_time': prep.dr_sample * run.period,
+        'predicted_peak': prep.predicted_peak,
+        'simulated_peak': _floats(prep.simulated_peak),
+    }
+
+
+def _metric_numbers(metrics: RunMetrics) -> dict[str, Any]:
+    """The tracking and Cartesian error keys of report.json, in order."""
+    return {
+        'rms_error': _floats(metrics.rms_error),
+        'max_error': _floats(metrics.max_error),
+        'cartesian_rms': _opt(metrics.cartesian_rms),
+        'cartesian_max': _opt(metrics.cartesian_max),
+        'contour_rms': _opt(metrics.contour_rms),
+        'contour_max': _opt(metrics.contour_max),
+    }
+
+
 def report_numbers(run: RunData, *, window: tuple[float, float] | None = None,
                    metrics: RunMetrics | None = None) -> dict[str, Any]:
     """Every number the report prints and stores in ``report.json``.
+
+    The selection (mu, eta, dr_m, the predicted and simulated peaks) is
+    :func:`ff_compensator.prepare.prepare`'s, through :func:`run_selection`;
+    mu_m is ``prepare`` with the paper criterion.
 
     Parameters
     ----------
@@ -211,58 +287,27 @@ def report_numbers(run: RunData, *, window: tuple[float, float] | None = None,
     win, win_source = _window(run, window)
     if metrics is None:
         metrics = evaluate(run, window=win)
-    mu, source = run_pole(run, cfg)
-    r = run.taught
-    dr = max_differential_input(r)
-    eta = decay_horizon(cfg.kv, cfg.period, cfg.p)
+    prep, source = run_selection(run, cfg)
     mu_m, infeasible = _paper_mu_m(run, cfg)
     if infeasible:
         notes.append(f'mu_m: {infeasible}')
-    if mu is None:
-        _, _, w_unc = simulate(r, cfg.kp, cfg.kv, cfg.period)
-        sim = np.max(np.abs(w_unc), axis=0)
-        predicted = None
-    else:
-        sim = simulated_peak(r, mu, cfg.kv, cfg.kp, cfg.period,
-                             discretization=cfg.discretization)
-        predicted = float(peak_control_input(mu, dr.value, cfg.kv, cfg.period, eta))
-    window_sync = None
-    if metrics.cartesian_error is not None:
-        first = int(np.ceil(win[0] / run.period - 1e-9))
-        last = min(int(np.floor(win[1] / run.period + 1e-9)) + 1, metrics.cartesian_error.size)
-        s = metrics.cartesian_error[first:last]
-        window_sync = float(np.sqrt(np.mean(s * s))) if s.size else None
-    elif forward_kinematics(run) is None:
+    window_sync = _window_sync_rms(run, metrics, win)
+    if metrics.cartesian_error is None and forward_kinematics(run) is None:
         notes.append(_NO_SCENARIO)
     if not metrics.complete:
         notes.append(f'incomplete run: {metrics.n_commands} commands and {metrics.n_states} '
                      f'joint states for {metrics.n_taught} taught samples (missing samples '
                      f'are left out of the errors)')
-    return {
+    numbers: dict[str, Any] = {
         'bag': str(run.path),
         'joint_names': list(run.joint_names),
         'period': run.period,
-        'n_samples': int(r.shape[0]),
+        'n_samples': int(run.taught.shape[0]),
         'complete': bool(metrics.complete),
-        'selection': source,
-        'discretization': cfg.discretization if mu is not None else None,
-        'kv': cfg.kv, 'kp': cfg.kp, 'p': cfg.p, 'w_max': metrics.w_max,
-        'mu': mu,
-        'mu_m': mu_m,
-        'eta': eta,
-        'dr_m': dr.value,
-        'dr_m_joint': run.joint_names[dr.joint],
-        'dr_m_joint_index': dr.joint,
-        'dr_m_sample': dr.sample,
-        'dr_m_time': dr.sample * run.period,
-        'predicted_peak': predicted,
-        'simulated_peak': _floats(sim),
-        'rms_error': _floats(metrics.rms_error),
-        'max_error': _floats(metrics.max_error),
-        'cartesian_rms': _opt(metrics.cartesian_rms),
-        'cartesian_max': _opt(metrics.cartesian_max),
-        'contour_rms': _opt(metrics.contour_rms),
-        'contour_max': _opt(metrics.contour_max),
+    }
+    numbers |= _selection_numbers(run, prep, source, mu_m, metrics.w_max)
+    numbers |= _metric_numbers(metrics)
+    numbers |= {
         'window': [win[0], win[1]],
         'window_source': win_source,
         'window_contour_rms': _opt(metrics.window_contour_rms),
@@ -271,12 +316,13 @@ def report_numbers(run: RunData, *, window: tuple[float, float] | None = None,
         'saturated': [int(v) for v in metrics.saturated],
         'notes': notes,
     }
+    return numbers
 
 
 def format_text(run: RunData, metrics: RunMetrics, numbers: dict[str, Any],
                 figures: Sequence[Path] = ()) -> str:
     """The printed report: the demo's summary, the windowed error, the figures."""
-    from .demo import format_report   # demo imports the recorder (rclpy): only here
+    from .demo import format_report   # demo runs a ROS graph: imported only here
 
     lines = [format_report(run, metrics)]
     lo, hi = numbers['window']
@@ -398,6 +444,50 @@ def plot_fig8(run: RunData, numbers: dict[str, Any], path: Path, *, command: str
     return path
 
 
+def _fig9_control_input(ax: Any, t: NDArray[np.float64], metrics: RunMetrics,
+                        numbers: dict[str, Any]) -> None:
+    """Panel (a): recorded w(t) of the dr_m joint with +-w_m."""
+    j, name, w_max = numbers['dr_m_joint_index'], numbers['dr_m_joint'], numbers['w_max']
+    ax.plot(t, metrics.w[:, j], color='C0', lw=0.9, drawstyle='steps-post',
+            label=f'w (recorded), {name}')
+    for sign in (1, -1):
+        ax.axhline(sign * w_max, color='C3', lw=0.8, ls='--',
+                   label=f'+-w_m = {w_max:g} rad/s' if sign > 0 else None)
+    ax.set_ylabel('control input w [rad/s]')
+    ax.set_title(f'(a) control input of {name} (carries dr_m); saturated samples '
+                 f'{numbers["saturated"][j]}', fontsize=8)
+
+
+def _fig9_positions(ax: Any, t: NDArray[np.float64], run: RunData, metrics: RunMetrics,
+                    numbers: dict[str, Any]) -> None:
+    """Panel (b): r(t), y(t) and, thin, u(t) of the dr_m joint."""
+    j, name = numbers['dr_m_joint_index'], numbers['dr_m_joint']
+    ax.plot(t, run.taught[:, j], color='C0', lw=1.2, drawstyle='steps-post', label='r (taught)')
+    ax.plot(t, metrics.y[:, j], color='C1', lw=1.0, ls='--', label='y (joint state)')
+    if run.commands.count:
+        u = _grid_commands(run)
+        ax.plot(t, u[:, j], color='0.5', lw=0.5, drawstyle='steps-post', label='u (modified)')
+    ax.set_ylabel(f'{name} position [rad]')
+    ax.set_title(f'(b) realizable r(t) and following y(t) of {name}; RMS |r - y| '
+                 f'{numbers["rms_error"][j] * 1e3:.3f} mrad', fontsize=8)
+
+
+def _fig9_cartesian(ax: Any, t: NDArray[np.float64], run: RunData, metrics: RunMetrics,
+                    numbers: dict[str, Any], fk: Any, sync: NDArray[np.float64]) -> None:
+    """Panel (c): time-synchronous |p_r - p_y| (``sync`` [m]) and the contouring distance."""
+    valid = ~np.isnan(metrics.y).any(axis=1)
+    contour = np.full(t.size, np.nan)
+    if np.count_nonzero(valid) >= 2:
+        contour[valid] = cartesian_error(run.taught[valid], metrics.y[valid], fk).contour
+    ax.plot(t[valid], sync * 1e3, color='C0', lw=1.0, label='time-synchronous |p_r - p_y|')
+    ax.plot(t, contour * 1e3, color='C2', lw=1.0, label='contouring (distance to path)')
+    wc = numbers['window_contour_rms']
+    ax.set_title('(c) Cartesian error; contouring RMS '
+                 f'{numbers["contour_rms"] * 1e3:.3f} mm (run), '
+                 f'{wc * 1e3:.3f} mm (window)', fontsize=8)
+    ax.set_ylabel('error [mm]')
+
+
 def plot_fig9(run: RunData, metrics: RunMetrics, numbers: dict[str, Any], path: Path, *,
               command: str) -> Path:
     """Write Fig. 9: w(t), r(t)/y(t) of the dr_m joint, Cartesian error; PNG.
@@ -413,54 +503,27 @@ def plot_fig9(run: RunData, metrics: RunMetrics, numbers: dict[str, Any], path: 
         PNG to write.
     command : str
         The command that produced the figure (footer).
+
+    Returns
+    -------
+    Path
+        ``path``. Panel (c) is left out when the bag has no scenario (the
+        Cartesian error needs the arm's geometry).
     """
     from matplotlib.figure import Figure
 
-    j = numbers['dr_m_joint_index']
-    name = numbers['dr_m_joint']
-    t = np.arange(run.taught.shape[0]) * run.period
+    t: NDArray[np.float64] = np.arange(run.taught.shape[0], dtype=np.float64) * run.period
     fk = forward_kinematics(run)
+    sync = metrics.cartesian_error
     panels = 3 if fk is not None else 2
     fig = Figure(figsize=(7.5, 2.3 * panels + 0.6), dpi=120)
     axes = fig.subplots(panels, 1, sharex=True)
     lo, hi = numbers['window']
-    w_max = numbers['w_max']
-
-    ax = axes[0]
-    ax.plot(t, metrics.w[:, j], color='C0', lw=0.9, drawstyle='steps-post',
-            label=f'w (recorded), {name}')
-    for sign in (1, -1):
-        ax.axhline(sign * w_max, color='C3', lw=0.8, ls='--',
-                   label=f'+-w_m = {w_max:g} rad/s' if sign > 0 else None)
-    ax.set_ylabel('control input w [rad/s]')
-    ax.set_title(f'(a) control input of {name} (carries dr_m); saturated samples '
-                 f'{numbers["saturated"][j]}', fontsize=8)
-
-    ax = axes[1]
-    ax.plot(t, run.taught[:, j], color='C0', lw=1.2, drawstyle='steps-post', label='r (taught)')
-    ax.plot(t, metrics.y[:, j], color='C1', lw=1.0, ls='--', label='y (joint state)')
-    if run.commands.count:
-        u = _grid_commands(run)
-        ax.plot(t, u[:, j], color='0.5', lw=0.5, drawstyle='steps-post', label='u (modified)')
-    ax.set_ylabel(f'{name} position [rad]')
-    ax.set_title(f'(b) realizable r(t) and following y(t) of {name}; RMS |r - y| '
-                 f'{numbers["rms_error"][j] * 1e3:.3f} mrad', fontsize=8)
-
-    if fk is not None:
-        ax = axes[2]
-        valid = ~np.isnan(metrics.y).any(axis=1)
-        contour = np.full(t.size, np.nan)
-        if np.count_nonzero(valid) >= 2:
-            contour[valid] = cartesian_error(run.taught[valid], metrics.y[valid], fk).contour
-        ax.plot(t[valid], metrics.cartesian_error * 1e3, color='C0', lw=1.0,
-                label='time-synchronous |p_r - p_y|')
-        ax.plot(t, contour * 1e3, color='C2', lw=1.0, label='contouring (distance to path)')
-        wc = numbers['window_contour_rms']
-        ax.set_title('(c) Cartesian error; contouring RMS '
-                     f'{numbers["contour_rms"] * 1e3:.3f} mm (run), '
-                     f'{wc * 1e3:.3f} mm (window)', fontsize=8)
-        ax.set_ylabel('error [mm]')
-    else:
+    _fig9_control_input(axes[0], t, metrics, numbers)
+    _fig9_positions(axes[1], t, run, metrics, numbers)
+    if fk is not None and sync is not None:
+        _fig9_cartesian(axes[2], t, run, metrics, numbers, fk, sync)
+    elif fk is None:
         axes[-1].text(0.99, 0.02, 'no scenario in this bag: Cartesian error skipped',
                       transform=axes[-1].transAxes, ha='right', va='bottom', fontsize=7,
                       color='C3')
@@ -551,19 +614,6 @@ def write_report(bag: str | Path, *, out: str | Path | None = None, figures: boo
     return text, numbers
 
 
-def _strip_ros_args(argv: list[str]) -> list[str]:
-    """Drop ``--ros-args ... [--]`` (as ``ros2 run`` may pass) without importing rclpy."""
-    out, skipping = [], False
-    for arg in argv:
-        if arg == '--ros-args':
-            skipping = True
-        elif skipping and arg == '--':
-            skipping = False
-        elif not skipping:
-            out.append(arg)
-    return out
-
-
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog='ros2 run ff_bringup report',
@@ -589,7 +639,7 @@ def _parse(argv: Sequence[str]) -> argparse.Namespace:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run ff_bringup report``; 0 on success, 1 on any error."""
-    args = _parse(_strip_ros_args(list(sys.argv[1:] if argv is None else argv)))
+    args = _parse(strip_ros_args(command_line(argv)))
     try:
         text, _ = write_report(args.bag, out=args.out, figures=not args.no_figures,
                                json_path=args.json,
@@ -600,7 +650,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         print(f'error: cannot write the report: {exc}', file=sys.stderr)
         return 1
-    except Exception as exc:  # noqa: BLE001 - a bad bag gets one line, never a traceback
+    except Exception as exc:  # a bad bag gets one line, never a traceback
         print(f'error: cannot report on {args.bag}: {type(exc).__name__}: {exc}',
               file=sys.stderr)
         return 1

@@ -11,7 +11,8 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import yaml
@@ -111,7 +112,8 @@ def load_run(path: str | Path, *, taught_topic: str = '/taught_data',
         The bag is missing, truncated or corrupt, or lacks taught data.
     """
     path = Path(path)
-    wanted = {taught_topic: [], command_topic: [], state_topic: [], input_topic: []}
+    wanted: dict[str, list[Any]] = {taught_topic: [], command_topic: [], state_topic: [],
+                                    input_topic: []}
     try:
         with Reader(path) as reader:
             counts = {c.topic: c.msgcount for c in reader.connections}
@@ -262,7 +264,8 @@ def evaluate(run: RunData, *, window: tuple[float, float] | None = None) -> RunM
     y = _on_grid(run, run.states, 'position')
     w = _on_grid(run, run.inputs, 'velocity')
     complete = (run.commands.count == n and not np.isnan(y).any() and not np.isnan(w).any())
-    w_max = float(run.parameter('servo_sim', 'w_max', run.parameter('ff_compensator', 'w_max', 0.7)))
+    w_max = float(run.parameter('servo_sim', 'w_max',
+                                run.parameter('ff_compensator', 'w_max', 0.7)))
     valid = ~np.isnan(y).any(axis=1)
     r_v, y_v = run.taught[valid], y[valid]
     if r_v.shape[0] >= 2:
@@ -275,7 +278,7 @@ def evaluate(run: RunData, *, window: tuple[float, float] | None = None) -> RunM
     sat = (saturated_samples(w_v, w_max) if w_v.shape[0] >= 2
            else np.zeros(len(run.joint_names), dtype=np.int64))
     fk = forward_kinematics(run)
-    cart = [None] * 5
+    cart: list[float | None] = [None] * 5
     cerr = None
     if fk is not None and r_v.shape[0] >= 2:
         ce = cartesian_error(r_v, y_v, fk)

@@ -22,8 +22,11 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
+from .bag import BagError
+from .cli import command_line, strip_ros_args
 from .pipeline import run_pipeline
 from .run_data import deceleration_window, evaluate, load_run
 
@@ -57,7 +60,16 @@ ROWS = (
 )
 
 
+def _mm(bag: Path, name: str, value: float | None) -> float:
+    """``value`` [m] in mm; a bag without the Cartesian error (no scenario) is an error."""
+    if value is None:
+        msg = f'bag {bag}: {name} is None (no scenario recorded?), the table needs it'
+        raise BagError(msg)
+    return value * 1e3
+
+
 def _measure(bag: Path) -> dict[str, Any]:
+    """One row's numbers from its bag (errors in mm, peak |w| in rad/s)."""
     run = load_run(bag)
     window = deceleration_window(run.taught, run.period)
     m = evaluate(run, window=window)
@@ -65,9 +77,9 @@ def _measure(bag: Path) -> dict[str, Any]:
     return {
         'mu': None if mu.startswith('none') else float(mu),
         'window_s': list(window),
-        'contour_rms_window_mm': m.window_contour_rms * 1e3,
-        'contour_rms_mm': m.contour_rms * 1e3,
-        'sync_rms_mm': m.cartesian_rms * 1e3,
+        'contour_rms_window_mm': _mm(bag, 'window_contour_rms', m.window_contour_rms),
+        'contour_rms_mm': _mm(bag, 'contour_rms', m.contour_rms),
+        'sync_rms_mm': _mm(bag, 'cartesian_rms', m.cartesian_rms),
         'peak_w': float(max(m.peak_w)),
         'saturated': int(sum(m.saturated)),
         'complete': m.complete,
@@ -121,9 +133,7 @@ def _write_report(bag: Path) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run ff_bringup table1``."""
-    from rclpy.utilities import remove_ros_args
-
-    args = _parse(remove_ros_args(list(sys.argv[1:] if argv is None else argv)))
+    args = _parse(strip_ros_args(command_line(argv)))
     if args.reference:
         out = Path('bags/reference')
     else:
@@ -145,7 +155,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if result.error or not result.completed:
             failed.append(f'{row.name}: {result.error or "incomplete"}')
             continue
-        measured = _measure(bag)
+        try:
+            measured = _measure(bag)
+        except BagError as exc:
+            failed.append(f'{row.name}: {exc}')
+            continue
         if not measured['complete']:
             failed.append(f'{row.name}: the bag lacks samples')
         results.append((row, measured))

@@ -1,0 +1,96 @@
+"""Configuration of the recorder (``ros2 run ff_bringup record``): one frozen dataclass,
+one validator (no rclpy).
+
+The recorder node declares one ROS parameter per field
+(:func:`ff_common.ros.declare_config`), reads them into
+:class:`RecorderConfig` and runs :func:`validate` at start-up and on every
+parameter change, so a value is rejected with the same reason wherever it
+comes from.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from .bag import DEFAULT_TOPICS
+
+__all__ = ['PIPELINE_NODES', 'RecorderConfig', 'RecorderConfigError', 'validate']
+
+#: Nodes whose parameters the recorder stores in the bag by default.
+PIPELINE_NODES = ('trajectory_planner', 'ff_compensator', 'servo_sim')
+
+
+class RecorderConfigError(ValueError):
+    """A recorder parameter has an invalid value; the message names both."""
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """Recorder settings (the README's ``ff_bringup record`` table).
+
+    Attributes
+    ----------
+    output : str
+        Bag directory to create; empty = ``$FF_BAGS_DIR`` (default ``bags``)
+        / ``run_<UTC time>`` (:func:`ff_bringup.bag.default_bag_path`).
+    topics : tuple of str
+        Topics to record (a leading ``/`` is added where missing); default
+        :data:`ff_bringup.bag.DEFAULT_TOPICS`.
+    nodes : tuple of str
+        Nodes whose parameters are stored in the bag's ``custom_data``.
+    flush_period : float
+        Close and flush the open MCAP chunk this often, in s (> 0): bounds
+        what a SIGKILL loses.
+    """
+
+    output: str = ''
+    topics: tuple[str, ...] = DEFAULT_TOPICS
+    nodes: tuple[str, ...] = PIPELINE_NODES
+    flush_period: float = 1.0
+
+    @property
+    def topic_names(self) -> list[str]:
+        """``topics`` as absolute names, in order."""
+        return [t if t.startswith('/') else '/' + t for t in self.topics]
+
+
+def _names(field: str, value: Any, *, at_least_one: bool) -> str | None:
+    items = list(value) if isinstance(value, (tuple, list)) else None
+    if items is None or not all(isinstance(n, str) and n.strip('/') for n in items):
+        return f'{field} must be a list of non-empty names, got {value!r}'
+    if len(set(items)) != len(items):
+        return f'{field} must not repeat a name, got {items!r}'
+    if at_least_one and not items:
+        return f'{field} must name at least one, got {items!r}'
+    return None
+
+
+def validate(cfg: RecorderConfig) -> RecorderConfig:
+    """Return ``cfg``, or raise :class:`RecorderConfigError` naming each bad field and value.
+
+    Raises
+    ------
+    RecorderConfigError
+        E.g. ``flush_period must be a finite number > 0 s, got -1.0``; every
+        bad field is listed, separated by ``; ``.
+
+    Examples
+    --------
+    >>> validate(RecorderConfig(flush_period=0.5)).flush_period
+    0.5
+    """
+    problems = []
+    if not isinstance(cfg.output, str):
+        problems.append(f'output must be a string (a directory), got {cfg.output!r}')
+    problems.append(_names('topics', cfg.topics, at_least_one=True))
+    problems.append(_names('nodes', cfg.nodes, at_least_one=False))
+    period = cfg.flush_period
+    if isinstance(period, bool) or not isinstance(period, (int, float)) \
+            or not math.isfinite(period) or period <= 0:
+        problems.append(f'flush_period must be a finite number > 0 s, got {period!r}')
+    found = [p for p in problems if p]
+    if found:
+        raise RecorderConfigError('; '.join(found))
+    return cfg
