@@ -20,12 +20,19 @@ QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 def test_lockstep_outputs_equal_simulate_with_saturation(graph):
     # mu = -1500 with ZOH saturates w hard (DESIGN.md 2): the clip path is exercised.
     u = compensate(ramp_trajectory(300), -1500.0, 150.0, 37.5, 0.002)
-    servo = graph.add(ServoSimNode(context=graph.context,
-                                   parameter_overrides=[Parameter('w_max', value=0.7)]))
+    # The drive starts at rest on u[0] (DESIGN.md 2); joint_states is also broadcast
+    # (wall-time stamps) before and after the stream: keep the answers (stamp sec 100).
+    servo = graph.add(ServoSimNode(context=graph.context, parameter_overrides=[
+        Parameter('w_max', value=0.7), Parameter('joint_names', value=['joint1', 'joint2']),
+        Parameter('initial_positions', value=u[0].tolist()),
+        Parameter('command_timeout', value=2.0)]))   # no pause of a loaded host ends the stream
     probe = graph.node('probe')
     states, inputs = [], []
-    s_sub = probe.create_subscription(JointState, 'joint_states', states.append, QOS)
-    i_sub = probe.create_subscription(JointState, 'control_input', inputs.append, QOS)
+
+    def answers(out):
+        return lambda m: m.header.stamp.sec == 100 and out.append(m)
+    s_sub = probe.create_subscription(JointState, 'joint_states', answers(states), QOS)
+    i_sub = probe.create_subscription(JointState, 'control_input', answers(inputs), QOS)
     pub = probe.create_publisher(JointState, 'modified_taught_data', QOS)
     wait_matched((pub, servo.command_sub), (servo.state_pub, s_sub), (servo.input_pub, i_sub))
     for n, row in enumerate(u):
@@ -43,10 +50,12 @@ def test_lockstep_outputs_equal_simulate_with_saturation(graph):
 
 
 def test_invalid_command_is_held_not_applied(graph):
-    servo = graph.add(ServoSimNode(context=graph.context))
+    servo = graph.add(ServoSimNode(context=graph.context, parameter_overrides=[
+        Parameter('joint_names', value=['a']), Parameter('initial_positions', value=[0.0])]))
     probe = graph.node('probe')
-    states = []
-    s_sub = probe.create_subscription(JointState, 'joint_states', states.append, QOS)
+    states = []   # the answers (stamp 0), not the wall-time stamped broadcast
+    s_sub = probe.create_subscription(
+        JointState, 'joint_states', lambda m: m.header.stamp.sec == 0 and states.append(m), QOS)
     pub = probe.create_publisher(JointState, 'modified_taught_data', QOS)
     wait_matched((pub, servo.command_sub), (servo.state_pub, s_sub))
     pub.publish(JointState(name=['a'], position=[0.1]))
@@ -70,7 +79,8 @@ def test_wall_clock_mode_runs_its_own_clock_and_holds(graph):
     from ff_common.deadline import DeadlineStreamer
 
     servo = graph.add(ServoSimNode(context=graph.context, parameter_overrides=[
-        Parameter('mode', value='wall_clock'), Parameter('idle_timeout', value=0.2)]))
+        Parameter('mode', value='wall_clock'), Parameter('idle_timeout', value=0.2),
+        Parameter('joint_names', value=['a']), Parameter('initial_positions', value=[0.0])]))
     probe = graph.node('probe')
     states = []
     s_sub = probe.create_subscription(JointState, 'joint_states', states.append, QOS)
@@ -91,5 +101,9 @@ def test_wall_clock_mode_runs_its_own_clock_and_holds(graph):
     steps = servo.drive.steps
     time.sleep(0.3)
     assert servo.drive.steps == steps, 'the drive should idle after idle_timeout'
-    assert steps >= 200 and len(states) == steps
+    # joint_states is broadcast every T also before the first command and while the
+    # drive is parked (unchanged state), so there are more messages than steps.
+    assert steps >= 200 and len(states) > steps
+    parked = servo.drive.state.position.tolist()
+    assert list(states[-1].position) == list(states[-2].position) == parked
     assert states[-1].position[0] == pytest.approx(0.01, abs=2e-3)

@@ -1,10 +1,18 @@
-"""The simulator's stepwise drive: one :meth:`Drive.step` per received command.
+"""The simulator's stepwise drive: one :meth:`Drive.step` per period.
 
 The loop model itself (discretization, step kernel, whole-trajectory
 :func:`~ff_common.servo_model.simulate`) is :mod:`ff_common.servo_model`,
 shared with the compensator's exact check; :class:`Drive` only keeps the
 state between commands and counts saturated steps, with the same kernel, so a
 lockstep run reproduces ``simulate`` bit for bit.
+
+Rest (:data:`REST_VELOCITY`): the drive is *at rest* on a held command when
+neither its velocity nor the control input that command produces exceeds
+1e-3 rad/s (:meth:`Drive.at_rest`); two successive commands *differ* when
+their difference over one period exceeds the same speed
+(:func:`commands_differ`). The node uses both to tell a stream that stopped
+mid-motion from one that ended at rest, and to refuse a gain change while
+the drive moves.
 
 Units: positions rad, velocities and control input rad/s, gains 1/s, period s.
 """
@@ -20,7 +28,13 @@ from numpy.typing import NDArray
 from ff_common.servo_model import discretize_drive, step_kernel
 from ff_common.validation import check_optional_positive, check_positive, check_vector
 
-__all__ = ['DriveStep', 'DriveState', 'Drive']
+__all__ = ['REST_VELOCITY', 'DriveStep', 'DriveState', 'Drive', 'commands_differ']
+
+#: Speed [rad/s] at or below which the drive counts as at rest (|y'| and |w|), and
+#: at or below which two successive commands, |u[n] - u[n-1]| / T, count as equal.
+#: 1e-3 rad/s is 2 urad per 2 ms period: far below any motion of the pipeline,
+#: far above rounding.
+REST_VELOCITY = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,7 +64,7 @@ class DriveState:
 
 
 class Drive:
-    """Stepwise drive for the simulator node: one :meth:`step` per command.
+    """Stepwise drive for the simulator node: one :meth:`step` per period T.
 
     Parameters
     ----------
@@ -132,6 +146,33 @@ class Drive:
         self._saturated_counts = np.zeros(self._num_joints, dtype=np.int64)
         self._steps = 0
 
+    def at_rest(self, command: npt.ArrayLike) -> bool:
+        """Whether the drive rests on ``command`` (J,) [rad].
+
+        True when every joint's velocity |y'| and the control input the
+        command would produce, |Kp (u - y)| (before saturation), are at or
+        below :data:`REST_VELOCITY`; stepping further would move it by less
+        than about ``REST_VELOCITY * T`` per period.
+        """
+        u = check_vector('command', command, self._num_joints)
+        speed = max(float(np.max(np.abs(self._v))),
+                    float(np.max(np.abs(self._kp * (u - self._y)))))
+        return speed <= REST_VELOCITY
+
+    def reconfigure(self, kp: float, kv: float, period: float, w_max: float | None) -> None:
+        """Change the gains, period and limit, keeping the state (y, y') and the counters.
+
+        Parameters are checked like the constructor's; on an error nothing
+        changes. The next :meth:`step` uses the new loop from the current state,
+        so the position does not jump.
+        """
+        new_kp = check_positive('kp', kp)
+        new_kv = check_positive('kv', kv)
+        new_period = check_positive('period', period)
+        new_w_max = check_optional_positive('w_max', w_max)
+        self._d = discretize_drive(new_kv, new_period)
+        self._kp, self._kv, self._period, self._w_max = new_kp, new_kv, new_period, new_w_max
+
     def step(self, command: npt.ArrayLike) -> DriveStep:
         """Apply one command u[n] (J,) [rad] for one period and advance the state."""
         u = check_vector('command', command, self._num_joints)
@@ -140,3 +181,17 @@ class Drive:
         self._saturated_counts += saturated
         self._steps += 1
         return DriveStep(position=y, velocity=v, control_input=w, saturated=saturated)
+
+
+def commands_differ(previous: npt.ArrayLike, current: npt.ArrayLike, period: float) -> bool:
+    """Whether two successive commands (J,) [rad] differ: any |u[n] - u[n-1]| / T above
+    :data:`REST_VELOCITY` [rad/s] (``period`` T in s).
+
+    Examples
+    --------
+    >>> commands_differ([0.0, 0.0], [0.0, 1e-9], 0.002), commands_differ([0.0], [1e-5], 0.002)
+    (False, True)
+    """
+    a = check_vector('previous', previous)
+    b = check_vector('current', current, a.size)
+    return bool(np.max(np.abs(b - a)) / check_positive('period', period) > REST_VELOCITY)

@@ -1,26 +1,70 @@
 """ROS 2 wiring of the servo drive simulator (``ros2 run servo_sim node``).
 
-Subscribes to the command stream ``modified_taught_data``
-(sensor_msgs/JointState, position = u[n]), runs :class:`servo_sim.drive.Drive`
-per joint, and publishes ``joint_states`` (position y, velocity y') and
-``control_input`` (a JointState whose *velocity* field is w, the
-velocity-loop reference in rad/s), each stamped like the command it answers,
-plus saturation counts on /diagnostics.
+A stand-in for a cell's joint drives, for the demo and the tests. The drive
+(:class:`servo_sim.drive.Drive`, one per node, all joints) exists from
+start-up, at rest on ``initial_positions``, and behaves like a real drive
+behind a ``joint_state_broadcaster``:
 
-Modes (parameter ``mode``):
+* Commands: ``modified_taught_data`` (sensor_msgs/JointState, position = u[n]),
+  matched to ``joint_names`` by name, in any order. A command with missing or
+  unknown names, repeated names, a size mismatch or a non-finite position is
+  rejected (counted, throttled warning naming them) and the last command is
+  held.
+* Outputs: ``joint_states`` (position y, velocity y', in ``joint_names``
+  order) and ``control_input`` (a JointState whose *velocity* field is w, the
+  velocity-loop reference in rad/s, published for every model step only).
+* Broadcast: a deadline thread (:class:`ff_common.deadline.DeadlineStreamer`)
+  ticks every period T from start-up. ``joint_states`` is published on every
+  tick, also before the first command and after a stream ends, except in
+  lockstep mode while commands arrive (then each command is answered
+  instead). Tick messages are stamped with the tick's due time on the wall
+  clock (``time.time_ns`` base, multiples of T apart).
+* Modes (parameter ``mode``, read-only):
 
-* ``lockstep`` (default): one model step per received command; the outputs
-  are a deterministic function of the commands, equal to
-  :func:`ff_common.servo_model.simulate`.
-* ``wall_clock``: the drive's own T clock (a deadline thread). At each tick
-  it takes the newest command; if none arrived since the last tick it holds
-  the last one and counts the hold. Commands overwritten before a tick are
-  counted as skipped.
+  - ``lockstep`` (default): while commands arrive (one within the last
+    ``command_timeout``) the drive makes one model step per received command
+    and answers it on both outputs, stamped with the command's stamp; the
+    answers are a deterministic function of the commands and equal
+    :func:`ff_common.servo_model.simulate` bit for bit when the drive starts
+    at rest on the first command (``initial_positions`` = u[0]).
+  - ``wall_clock``: the drive steps on its own T clock. At each tick it takes
+    the newest command; if none arrived since the last tick it holds the last
+    one and counts the hold (once a later command shows the stream went on).
+    Commands overwritten before a tick are counted as skipped.
+
+* End of a stream: ``command_timeout`` after the last command the stream
+  counts as ended. If the drive was moving then (the last two commands differ
+  or |y'| exceeds :data:`servo_sim.drive.REST_VELOCITY`, both judged when the
+  last command was applied), an ERROR 'drive' status saying that commands
+  stopped mid-motion, with the time since the last command, is published on
+  /diagnostics at once, and counted; it clears when commands resume. In both
+  modes the drive then keeps stepping on its own clock, holding the last
+  command, so the state settles like a real drive's. Once it is at rest
+  (:meth:`~servo_sim.drive.Drive.at_rest`) and ``max(idle_timeout,
+  command_timeout)`` has passed since the last command it *parks*: no more
+  model steps (the step count freezes) while ``joint_states`` keeps being
+  broadcast with the unchanged state. A stream that ends at rest is not an
+  error.
+* Parameters that change the loop model (kp, kv, w_max, period) are applied
+  only while the drive is at rest and no command arrived within
+  ``command_timeout``, keeping the state (no jump); otherwise the change is
+  rejected with a reason naming the parameter. ``command_timeout``,
+  ``idle_timeout`` and ``initial_positions`` (used by the next reset) change
+  at any time; ``joint_names``, ``mode`` and ``qos_depth`` are read-only.
+* ``~/reset`` (std_srvs/Trigger, simulator only): the drive at rest on
+  ``initial_positions``, all counters cleared; refused while commands arrive.
+* /diagnostics: a 'drive' status every second (and at once on a mid-motion
+  stop): ERROR while stopped mid-motion, else WARN after saturated samples or
+  rejected commands, else OK; values: mode, state, steps, commands, rejected
+  commands, mid-motion command timeouts, seconds since the last command,
+  saturated samples per joint and, in wall_clock mode, held (late) ticks and
+  skipped commands.
 """
 
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import replace
 from typing import Any
 
@@ -28,7 +72,7 @@ import numpy as np
 import rclpy
 from numpy.typing import NDArray
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -38,28 +82,46 @@ from ff_common.deadline import DeadlineStreamer
 from ff_common.ros import (changed_values, declare_config, diagnostic_array, ns_from_stamp,
                            read_config_values, spin_node, stamp_from_ns)
 
-from .config import ServoConfig, ServoConfigError, validate
-from .drive import Drive
+from .config import MODEL_FIELDS, ServoConfig, ServoConfigError, validate
+from .drive import REST_VELOCITY, Drive, commands_differ
 
 __all__ = ['ServoSimNode', 'main']
 
 # name: (description, read_only); defaults and types come from ServoConfig.
 _PARAMS: dict[str, tuple[str, bool]] = {
-    'kp': ('position-loop gain Kp [1/s]', False),
-    'kv': ('velocity-loop gain Kv [1/s]', False),
-    'w_max': ('control-input saturation w_m [rad/s]', False),
-    'period': ('drive period T [s]', False),
+    'kp': ('position-loop gain Kp [1/s]; changed only at rest', False),
+    'kv': ('velocity-loop gain Kv [1/s]; changed only at rest', False),
+    'w_max': ('control-input saturation w_m [rad/s]; changed only at rest', False),
+    'period': ('drive and joint_states period T [s]; changed only at rest', False),
     'mode': ('lockstep | wall_clock', True),
     'qos_depth': ('history depth of commands and outputs [samples]', True),
-    'idle_timeout': ('wall_clock: stop stepping after this long without commands [s]', False),
+    'joint_names': ('the drive joints; commands are matched by name', True),
+    'initial_positions': ('rest position at start-up and after ~/reset [rad], one per joint',
+                          False),
+    'command_timeout': ('the stream has ended after this long without a command [s]', False),
+    'idle_timeout': (('a drive at rest parks (stops stepping, keeps broadcasting) after '
+                      'this long without a command, at least command_timeout [s]'), False),
 }
-
+# Declared here with its own type (declare_config types every list as string[]).
+_DOUBLE_ARRAYS = ('initial_positions',)
 
 _DEFAULTS = ServoConfig()
+_NS = 1_000_000_000
+
+
+def _declare(node: Node) -> None:
+    declare_config(node, _DEFAULTS, {k: v for k, v in _PARAMS.items()
+                                     if k not in _DOUBLE_ARRAYS})
+    for name in _DOUBLE_ARRAYS:
+        description, read_only = _PARAMS[name]
+        descriptor = ParameterDescriptor(type=ParameterType.PARAMETER_DOUBLE_ARRAY,
+                                         description=description, read_only=read_only,
+                                         dynamic_typing=True)   # [0, 0, 0] is accepted too
+        node.declare_parameter(name, list(getattr(_DEFAULTS, name)), descriptor)
 
 
 class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type information
-    """Simulated joint drives with control-input saturation.
+    """Simulated joint drives with control-input saturation (see the module docstring).
 
     Parameters
     ----------
@@ -67,26 +129,29 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
         Default ``'servo_sim'``.
     **kwargs
         Passed to :class:`rclpy.node.Node`.
+
+    Attributes
+    ----------
+    drive : Drive
+        The simulated drive, ``joint_names`` order (exists from start-up).
+    rejected, holds, skipped, timeouts, commands : int
+        Rejected commands; wall_clock ticks that held the last command
+        mid-stream; wall_clock commands overwritten before a tick; streams
+        that stopped mid-motion; command messages received.
     """
 
     def __init__(self, node_name: str = 'servo_sim', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
-        declare_config(self, _DEFAULTS, _PARAMS)
+        _declare(self)
         self.cfg = validate(ServoConfig(**read_config_values(self, _DEFAULTS, _PARAMS)))
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._lock = threading.Lock()
-        self.drive: Drive | None = None
-        self.joint_names: list[str] = []
-        self.rejected = 0        # commands refused (names, sizes, non-finite)
-        self.holds = 0           # wall_clock: ticks that held the last command mid-stream
-        self.skipped = 0         # wall_clock: commands overwritten before a tick
-        self._pending_holds = 0
-        self._latest: tuple[NDArray[np.float64], int] | None = None
-        self._last_command: NDArray[np.float64] | None = None
-        self._fresh = False
-        self._idle_ticks = 0
-        self._reset_requested = False
+        self.joint_names: list[str] = list(self.cfg.joint_names)
+        self._index = {name: i for i, name in enumerate(self.joint_names)}
+        cfg = self.cfg
+        self.drive = Drive(cfg.kp, cfg.kv, cfg.period, cfg.w_max, list(cfg.initial_positions))
+        self._clear()
 
         # Reliable with a deep history: a stall delays commands, never drops them.
         qos = QoSProfile(depth=self.cfg.qos_depth, reliability=ReliabilityPolicy.RELIABLE,
@@ -98,14 +163,52 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
                                                     self._on_command, qos)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_timer(1.0, self._publish_diagnostics)
-        self._drive_clock: DeadlineStreamer | None = None
-        if self.cfg.mode == 'wall_clock':
-            self._drive_clock = DeadlineStreamer(self.cfg.period, 2**62, self._tick,
-                                                 record_lateness=False)
-            self._drive_clock.start()
-        self.get_logger().info(f'ready ({self.cfg.mode}): Kp={self.cfg.kp} Kv={self.cfg.kv} '
-                               f'w_max={self.cfg.w_max} rad/s T={self.cfg.period} s')
+        self._drive_clock = self._start_clock(self.cfg.period)
+        self.get_logger().info(
+            f'ready ({cfg.mode}): joints {self.joint_names} at rest on '
+            f'{list(cfg.initial_positions)} rad, Kp={cfg.kp} Kv={cfg.kv} '
+            f'w_max={cfg.w_max} rad/s T={cfg.period} s')
 
+    def _clear(self) -> None:
+        """Drive at rest on initial_positions' command, counters and stream state cleared."""
+        self.rejected = 0
+        self.holds = 0
+        self.skipped = 0
+        self.timeouts = 0
+        self.commands = 0
+        self._pending_holds = 0
+        rest = np.asarray(self.cfg.initial_positions, dtype=float)
+        self._command = rest                 # the command the drive holds
+        self._previous = rest                # the one before it
+        self._latest: tuple[NDArray[np.float64], int] | None = None
+        self._fresh = False                  # wall_clock: _latest not applied yet
+        self._last_arrival_ns: int | None = None   # monotonic
+        self._streaming = False              # commands arriving (seen by the clock)
+        self._moving = False                 # moving when the last command was applied
+        self._stopped_mid_motion = False     # the ERROR, until commands resume
+        self._parked = True                  # at rest, no model steps
+
+    @property
+    def activity(self) -> str:
+        """'streaming' (commands arriving), 'holding' (stream ended, the drive settles on
+        the last command) or 'at rest' (parked: no steps, joint_states broadcast only)."""
+        return ('streaming' if self._streaming else 'at rest' if self._parked
+                else 'holding')
+
+    def _start_clock(self, period: float) -> DeadlineStreamer:
+        clocks: list[DeadlineStreamer] = []
+        clock = DeadlineStreamer(period, 2**62, self._tick, record_lateness=False,
+                                 on_done=lambda stats: self._on_clock_done(clocks[0]))
+        clocks.append(clock)
+        clock.start()
+        return clock
+
+    def _on_clock_done(self, clock: DeadlineStreamer) -> None:
+        if clock.error is not None:
+            self.get_logger().error(
+                f'drive clock stopped: {type(clock.error).__name__}: {clock.error}')
+
+    # -- parameters -------------------------------------------------------------
     def _on_set_parameters(self, params: list[rclpy.Parameter]) -> SetParametersResult:
         changes = changed_values(params, _DEFAULTS, _PARAMS)
         if not changes:
@@ -114,59 +217,95 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
             cfg = validate(replace(self.cfg, **changes))
         except (ServoConfigError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
+        model = [n for n in MODEL_FIELDS if getattr(cfg, n) != getattr(self.cfg, n)]
         with self._lock:
-            self.cfg = cfg
-            self._reset_requested = True   # new gains take effect from rest
+            if model:
+                moving = self._why_moving(time.monotonic_ns())
+                if moving:
+                    reason = (f'{", ".join(model)} not changed: the drive is moving ({moving}); '
+                              f'model parameters change only at rest, at least '
+                              f'command_timeout after the last command')
+                    return SetParametersResult(successful=False, reason=reason)
+                # At rest: the new loop continues from the current state (no jump).
+                self.drive.reconfigure(cfg.kp, cfg.kv, cfg.period, cfg.w_max)
+            old_period, self.cfg = self.cfg.period, cfg
+        if cfg.period != old_period:
+            self._drive_clock.stop()
+            self._drive_clock.join(1.0)
+            self._drive_clock = self._start_clock(cfg.period)
         return SetParametersResult(successful=True)
 
-    # -- commands -------------------------------------------------------------------
-    def _validate(self, msg: JointState) -> NDArray[np.float64] | None:
+    def _arrival_age(self, now_ns: int) -> float | None:
+        """Seconds since the last command, None before the first one (or after a reset)."""
+        return None if self._last_arrival_ns is None else (now_ns - self._last_arrival_ns) / _NS
+
+    def _why_moving(self, now_ns: int) -> str:
+        """'' when the drive is at rest and no command arrived within command_timeout."""
+        age = self._arrival_age(now_ns)
+        if age is not None and age <= self.cfg.command_timeout:
+            return (f'commands arriving: the last one {age:.3f} s ago, within '
+                    f'command_timeout {self.cfg.command_timeout} s')
+        if not self.drive.at_rest(self._command):
+            speed = float(np.max(np.abs(self.drive.state.velocity)))
+            return (f"settling on the held command: |y'| = {speed:.3g} rad/s "
+                    f'(at rest: <= {REST_VELOCITY} rad/s)')
+        return ''
+
+    # -- commands ---------------------------------------------------------------
+    def _match(self, msg: JointState) -> NDArray[np.float64] | None:
+        """The command in ``joint_names`` order, or None (rejected, counted, warned)."""
         names = list(msg.name)
         position = np.asarray(msg.position, dtype=float)
+        unknown = [n for n in names if n not in self._index]
+        missing = [n for n in self.joint_names if n not in names]
         problem = ''
-        if not names or len(names) != position.size:
-            problem = (f'command has {len(names)} names and {position.size} positions')
-        elif self.joint_names and names != self.joint_names:
-            problem = f'command names {names} differ from the drive joints {self.joint_names}'
+        if len(names) != position.size:
+            problem = f'command has {len(names)} names and {position.size} positions'
+        elif len(set(names)) != len(names):
+            problem = f'command names {names} repeat a joint'
+        elif unknown or missing:
+            problem = (f'command names {names} do not match the drive joints '
+                       f'{self.joint_names}: unknown {unknown}, missing {missing}')
         elif not np.all(np.isfinite(position)):
-            problem = f'command position is not finite: {position.tolist()}'
+            values = dict(zip(names, position.tolist(), strict=True))
+            problem = f'command position is not finite: {values}'
         if problem:
             self.rejected += 1
             self.get_logger().warn(f'{problem}; holding the last command',
                                    throttle_duration_sec=1.0)
             return None
-        return position
-
-    def _ensure_drive(self, names: list[str], position: NDArray[np.float64]) -> Drive:
-        if self.drive is None or self._reset_requested:
-            cfg = self.cfg
-            self.drive = Drive(cfg.kp, cfg.kv, cfg.period, cfg.w_max, position)
-            self.joint_names = names
-            self._reset_requested = False
-        return self.drive
+        command = np.empty(len(self.joint_names))
+        command[[self._index[n] for n in names]] = position
+        return command
 
     def _on_command(self, msg: JointState) -> None:
         with self._lock:
-            position = self._validate(msg)
+            self.commands += 1
+            self._last_arrival_ns = time.monotonic_ns()
+            self._streaming = True
+            self._stopped_mid_motion = False
+            self._parked = False
+            matched = self._match(msg)
+            command = self._command if matched is None else matched
             stamp_ns = ns_from_stamp(msg.header.stamp)
-            if position is None:
-                if self._last_command is None:
-                    return
-                position = self._last_command
-            else:
-                self._ensure_drive(list(msg.name), position)
             if self.cfg.mode == 'lockstep':
-                self._last_command = position
-                self._step(position, stamp_ns)
+                self._apply(command, stamp_ns)
             else:
                 if self._fresh:
                     self.skipped += 1
-                self._latest = (position, stamp_ns)
+                self._latest = (command, stamp_ns)
                 self._fresh = True
 
-    def _step(self, command: NDArray[np.float64], stamp_ns: int) -> None:
-        assert self.drive is not None
-        out = self.drive.step(command)
+    def _apply(self, command: NDArray[np.float64], stamp_ns: int) -> None:
+        """Make ``command`` the held one, step once, answer, and note whether it moves."""
+        self._previous, self._command = self._command, command
+        self._step(stamp_ns)
+        self._moving = (commands_differ(self._previous, command, self.cfg.period)
+                        or float(np.max(np.abs(self.drive.state.velocity))) > REST_VELOCITY)
+
+    def _step(self, stamp_ns: int) -> None:
+        """One model step with the held command; publish y(nT), y'(nT) and w[n]."""
+        out = self.drive.step(self._command)
         stamp = stamp_from_ns(stamp_ns)
         state = JointState(name=self.joint_names, position=out.position.tolist(),
                            velocity=out.velocity.tolist())
@@ -176,56 +315,118 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
         self.state_pub.publish(state)
         self.input_pub.publish(w)
 
-    def _tick(self, n: int, due_ns: int) -> None:
-        with self._lock:
-            if self.drive is None:
-                return
-            if self._fresh:
-                assert self._latest is not None
-                self._last_command = self._latest[0]
-                self._fresh = False
-                self.holds += self._pending_holds
-                self._pending_holds = 0
-                self._idle_ticks = 0
-            else:
-                self._idle_ticks += 1
-                if self._idle_ticks * self.cfg.period > self.cfg.idle_timeout:
-                    self._pending_holds = 0      # idle after a stream: not a miss
-                    return
-                self._pending_holds += 1
-            if self._last_command is not None:
-                self._step(self._last_command, due_ns)
+    def _broadcast(self, stamp_ns: int) -> None:
+        """Publish the current state without stepping (a parked drive)."""
+        now = self.drive.state
+        state = JointState(name=self.joint_names, position=now.position.tolist(),
+                           velocity=now.velocity.tolist())
+        state.header.stamp = stamp_from_ns(stamp_ns)
+        self.state_pub.publish(state)
 
+    # -- the drive clock ----------------------------------------------------------
+    def _tick(self, n: int, due_ns: int) -> None:
+        alarm = False
+        with self._lock:
+            now = time.monotonic_ns()
+            if self._fresh:
+                self._take_latest(due_ns)
+                return
+            ended = self._streaming and self._stream_ended(now)
+            if self._streaming:
+                if self.cfg.mode == 'wall_clock':
+                    self._pending_holds += 1     # counted if the stream goes on
+                    self._step(due_ns)
+                return                           # lockstep: each command is answered
+            self._hold_or_park(due_ns, now)
+            alarm = ended and self._stopped_mid_motion
+        if alarm:
+            self._publish_diagnostics()          # at once, not only at 1 Hz
+
+    def _take_latest(self, due_ns: int) -> None:
+        """wall_clock: apply the newest command at this tick."""
+        assert self._latest is not None
+        self._fresh = False
+        self.holds += self._pending_holds
+        self._pending_holds = 0
+        self._apply(self._latest[0], due_ns)
+
+    def _stream_ended(self, now_ns: int) -> bool:
+        """End the stream once command_timeout has passed; True when it just ended."""
+        age = self._arrival_age(now_ns)
+        if age is None or age <= self.cfg.command_timeout:
+            return False
+        self._streaming = False
+        self._pending_holds = 0              # the end of a stream, not missed commands
+        if self._moving:
+            self._stopped_mid_motion = True
+            self.timeouts += 1
+            self.get_logger().error(
+                f'commands stopped mid-motion: none for {age:.3f} s (command_timeout '
+                f'{self.cfg.command_timeout} s); holding the last command')
+        return True
+
+    def _hold_or_park(self, due_ns: int, now_ns: int) -> None:
+        """No stream: step holding the last command until at rest and idle, then broadcast."""
+        if self._parked:
+            self._broadcast(due_ns)
+            return
+        self._step(due_ns)
+        age = self._arrival_age(now_ns)
+        idle = age is None or age >= max(self.cfg.idle_timeout, self.cfg.command_timeout)
+        if idle and self.drive.at_rest(self._command):
+            self._parked = True
+
+    # -- services and diagnostics ---------------------------------------------------
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         with self._lock:
-            self._reset_requested = True
-            self._last_command = None
-        response.success, response.message = True, 'the next command puts the drive at rest'
+            age = self._arrival_age(time.monotonic_ns())
+            if age is not None and age <= self.cfg.command_timeout:
+                response.success = False
+                response.message = (f'reset refused: commands are arriving (the last one '
+                                    f'{age:.3f} s ago, command_timeout '
+                                    f'{self.cfg.command_timeout} s)')
+                return response
+            rest = list(self.cfg.initial_positions)
+            self.drive.reset(rest)
+            self._clear()
+        response.success = True
+        response.message = f'drive at rest on initial_positions {rest} rad; counters cleared'
         return response
 
-    def _publish_diagnostics(self) -> None:
+    def _diagnostics(self) -> DiagnosticArray:
         with self._lock:
-            drive = self.drive
-            counts = drive.saturated_counts.tolist() if drive is not None else []
-            steps = drive.steps if drive is not None else 0
-            values = [('mode', self.cfg.mode), ('steps', str(steps)),
-                      ('rejected commands', str(self.rejected))]
+            counts = self.drive.saturated_counts.tolist()
+            steps = self.drive.steps
+            age = self._arrival_age(time.monotonic_ns())
+            values = [('mode', self.cfg.mode), ('state', self.activity), ('steps', str(steps)),
+                      ('commands', str(self.commands)),
+                      ('rejected commands', str(self.rejected)),
+                      ('mid-motion command timeouts', str(self.timeouts)),
+                      ('since last command [s]', 'none yet' if age is None else f'{age:.3f}')]
             values += [(f'saturated samples {n}', str(c))
                        for n, c in zip(self.joint_names, counts, strict=True)]
             if self.cfg.mode == 'wall_clock':
                 values += [('held (late) ticks', str(self.holds)),
                            ('skipped commands', str(self.skipped))]
+            stopped, rejected = self._stopped_mid_motion, self.rejected
         saturated = sum(counts)
-        level = DiagnosticStatus.WARN if saturated or self.rejected else DiagnosticStatus.OK
-        message = (f'{saturated} saturated joint-samples in {steps} steps' if drive is not None
-                   else 'waiting for commands')
-        self.diag_pub.publish(diagnostic_array(self, level, 'drive', message, values))
+        level = DiagnosticStatus.WARN if saturated or rejected else DiagnosticStatus.OK
+        message = f'{saturated} saturated joint-samples in {steps} steps'
+        if stopped:
+            level = DiagnosticStatus.ERROR
+            message = (f'commands stopped mid-motion {age or 0.0:.3f} s ago; holding the last '
+                       f'command ({message})')
+        elif age is None:
+            message = f'at rest on initial_positions, waiting for commands ({message})'
+        return diagnostic_array(self, level, 'drive', message, values)
+
+    def _publish_diagnostics(self) -> None:
+        self.diag_pub.publish(self._diagnostics())
 
     def destroy_node(self) -> None:
-        """Stop the wall-clock thread, publish the final counts, then destroy."""
-        if self._drive_clock is not None:
-            self._drive_clock.stop()
-            self._drive_clock.join(1.0)
+        """Stop the drive clock, publish the final counts, then destroy."""
+        self._drive_clock.stop()
+        self._drive_clock.join(1.0)
         if self.context.ok():
             self._publish_diagnostics()
         super().destroy_node()
