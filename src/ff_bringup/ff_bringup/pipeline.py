@@ -139,7 +139,7 @@ class _Monitor:
             if status.name == 'ff_compensator: stream':
                 self.stream = values
             elif status.name == 'servo_sim: drive':
-                self.answered = int(values.get('steps', 0))
+                self.answered = int(values.get('commands', values.get('steps', 0)))
             if status.level == self._error_level and 'rejected' in status.message:
                 self.errors.append(status.message)
 
@@ -184,6 +184,27 @@ def _stop(procs: Mapping[str, subprocess.Popen[bytes]], names: list[str],
             proc.wait()
 
 
+#: The lockstep drive waits this long for the next command before it holds on its own
+#: clock: generous, so that a loaded machine cannot end a reproducible run early.
+LOCKSTEP_COMMAND_TIMEOUT = 2.0
+
+
+def _robot_at_start(planner: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Servo parameters that put the simulated robot at rest where the taught data starts.
+
+    A real robot is wherever it is; the compensator refuses a trajectory that does
+    not start there. The demo's stand-in robot is placed on r[0] of the scenario the
+    planner will plan (planned here too: about 20 ms).
+    """
+    from trajectory_planner.config import PlannerConfig, build_scenario
+    from trajectory_planner.planning import plan
+
+    taught = plan(build_scenario(PlannerConfig(**dict(planner or {})))).taught
+    return {'joint_names': list(taught.joint_names),
+            'initial_positions': [float(v) for v in taught.positions[0]],
+            'command_timeout': LOCKSTEP_COMMAND_TIMEOUT}
+
+
 def _specs(bag: Path, compensator: Mapping[str, Any] | None, servo: Mapping[str, Any] | None,
            planner: Mapping[str, Any] | None) -> list[NodeSpec]:
     """The four processes in start order.
@@ -192,7 +213,8 @@ def _specs(bag: Path, compensator: Mapping[str, Any] | None, servo: Mapping[str,
     both to match its command stream), then the planner that triggers the run.
     """
     return [
-        NodeSpec('servo_sim', 'servo_sim', 'node', {'mode': 'lockstep', **(servo or {})}),
+        NodeSpec('servo_sim', 'servo_sim', 'node',
+                 {'mode': 'lockstep', **_robot_at_start(planner), **(servo or {})}),
         NodeSpec('recorder', 'ff_bringup', 'record', {'output': str(bag)}),
         NodeSpec('ff_compensator', 'ff_compensator', 'node',
                  {'wait_for_subscribers': 2, 'start_delay': 0.5, **(compensator or {})}),

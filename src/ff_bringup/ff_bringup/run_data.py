@@ -25,7 +25,9 @@ from ff_common.taught import TrajectoryError, from_joint_trajectory
 from .bag import CUSTOM_KEYS, TYPESTORE, BagError
 
 __all__ = ['RunData', 'RunMetrics', 'load_run', 'evaluate', 'forward_kinematics',
-           'deceleration_window']
+           'deceleration_window', 'answers', 'stream_status', 'DIAGNOSTICS_TOPIC']
+
+DIAGNOSTICS_TOPIC = '/diagnostics'
 
 _JOINT_STATE = 'sensor_msgs/msg/JointState'
 
@@ -64,6 +66,9 @@ class RunData:
         From custom_data (empty if the recorder did not store them).
     scenario_text : str or None
         The planner's scenario file.
+    stream : dict
+        The compensator's last ``stream`` status on /diagnostics (state,
+        counts, stalls, stop reason...); empty if none was recorded.
     """
 
     path: Path
@@ -77,6 +82,18 @@ class RunData:
     parameters: dict[str, dict[str, Any]] = field(default_factory=dict)
     selection: dict[str, str] = field(default_factory=dict)
     scenario_text: str | None = None
+    stream: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def approach_samples(self) -> int:
+        """Commands streamed before r[0]: the approach prepended from the robot's start."""
+        return int(self.stream.get('approach samples', 0) or 0)
+
+    @property
+    def stop_from(self) -> int | None:
+        """Index of the first command of a controlled stop, or None if the run was not stopped."""
+        value = self.stream.get('stop from sample')
+        return int(value) if value else None
 
     def parameter(self, node: str, name: str, default: Any = None) -> Any:
         """A recorded node parameter, or ``default``."""
@@ -101,6 +118,26 @@ def _stream(messages: list[Any], names: tuple[str, ...], topic: str) -> Stream:
     return Stream(stamps[idx], pos[idx], vel[idx])
 
 
+def answers(stream: Stream, commands: Stream, period: float) -> Stream:
+    """The messages of a servo output ``stream`` that answer the command stream.
+
+    A drive also publishes its state before the first command and after the
+    last one (it broadcasts ``joint_states`` every T, as a
+    joint_state_broadcaster does). In lockstep the answers carry their
+    command's stamp, so the answers are exactly those; otherwise (a drive on
+    its own clock) they are the messages stamped within half a period of the
+    command stream's span.
+    """
+    if stream.count == 0 or commands.count == 0:
+        return stream
+    exact = np.isin(stream.stamps, commands.stamps)
+    if not exact.any():
+        half = round(period * 5e8)
+        exact = ((stream.stamps >= commands.stamps[0] - half)
+                 & (stream.stamps <= commands.stamps[-1] + half))
+    return Stream(stream.stamps[exact], stream.position[exact], stream.velocity[exact])
+
+
 def load_run(path: str | Path, *, taught_topic: str = '/taught_data',
              command_topic: str = '/modified_taught_data', state_topic: str = '/joint_states',
              input_topic: str = '/control_input') -> RunData:
@@ -113,7 +150,7 @@ def load_run(path: str | Path, *, taught_topic: str = '/taught_data',
     """
     path = Path(path)
     wanted: dict[str, list[Any]] = {taught_topic: [], command_topic: [], state_topic: [],
-                                    input_topic: []}
+                                    input_topic: [], DIAGNOSTICS_TOPIC: []}
     try:
         with Reader(path) as reader:
             counts = {c.topic: c.msgcount for c in reader.connections}
@@ -135,14 +172,27 @@ def load_run(path: str | Path, *, taught_topic: str = '/taught_data',
     except TrajectoryError as exc:
         raise BagError(f'bag {path}: {taught_topic} is invalid: {exc}') from exc
     names = taught.joint_names
+    commands = _stream(wanted[command_topic], names, command_topic)
     return RunData(
         path=path, joint_names=names, period=period, taught=taught.positions,
-        commands=_stream(wanted[command_topic], names, command_topic),
-        states=_stream(wanted[state_topic], names, state_topic),
-        inputs=_stream(wanted[input_topic], names, input_topic),
+        commands=commands,
+        states=answers(_stream(wanted[state_topic], names, state_topic), commands, period),
+        inputs=answers(_stream(wanted[input_topic], names, input_topic), commands, period),
         counts=counts, parameters=params,
         selection=json.loads(custom.get(CUSTOM_KEYS['selection'], '{}') or '{}'),
-        scenario_text=custom.get(CUSTOM_KEYS['scenario']))
+        scenario_text=custom.get(CUSTOM_KEYS['scenario']),
+        stream=stream_status(wanted[DIAGNOSTICS_TOPIC]))
+
+
+def stream_status(diagnostics: list[Any], node: str = 'ff_compensator') -> dict[str, str]:
+    """The values of the last ``'<node>: stream'`` status in a list of DiagnosticArrays."""
+    name = f'{node}: stream'
+    last: dict[str, str] = {}
+    for arr in diagnostics:
+        for status in arr.status:
+            if status.name == name:
+                last = {kv.key: kv.value for kv in status.values}
+    return last
 
 
 def _custom_data(path: Path) -> dict[str, str]:
@@ -236,15 +286,36 @@ class RunMetrics:
     cartesian_error: NDArray[np.float64] | None
 
 
+def _command_index(run: RunData, stamps: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Index of the command each stamp answers (-1 where none).
+
+    Answers stamped exactly like a command (lockstep) map to that command, so a
+    stream re-timed after a stall (its stamps moved) still maps sample by sample;
+    otherwise (a drive on its own clock) to the nearest slot t0 + k T.
+    """
+    cmd = run.commands.stamps
+    k = np.clip(np.searchsorted(cmd, stamps), 0, cmd.size - 1)
+    exact = cmd[k] == stamps
+    index: NDArray[np.int64] = (
+        np.where(exact, k, -1) if exact.any()
+        else np.rint((stamps - cmd[0]) / (run.period * 1e9)).astype(np.int64))
+    return index
+
+
 def _on_grid(run: RunData, stream: Stream, column: str) -> NDArray[np.float64]:
-    """Stream values on the taught grid (sample n at stamp t0 + n T; NaN where missing)."""
+    """Stream values on the taught grid (taught sample n: command M + n; NaN where missing).
+
+    M is the approach streamed before r[0]; commands of a controlled stop (from
+    ``run.stop_from`` on) answer no taught sample.
+    """
     n = run.taught.shape[0]
     out = np.full((n, len(run.joint_names)), np.nan)
     if stream.count == 0 or run.commands.count == 0:
         return out
-    t0 = run.commands.stamps[0]
-    idx = np.rint((stream.stamps - t0) / (run.period * 1e9)).astype(np.int64)
-    ok = (idx >= 0) & (idx < n)
+    k = _command_index(run, stream.stamps)
+    end = run.stop_from if run.stop_from is not None else np.iinfo(np.int64).max
+    idx = k - run.approach_samples
+    ok = (k >= 0) & (k < end) & (idx >= 0) & (idx < n)
     out[idx[ok]] = getattr(stream, column)[ok]
     return out
 
@@ -263,7 +334,8 @@ def evaluate(run: RunData, *, window: tuple[float, float] | None = None) -> RunM
     n = run.taught.shape[0]
     y = _on_grid(run, run.states, 'position')
     w = _on_grid(run, run.inputs, 'velocity')
-    complete = (run.commands.count == n and not np.isnan(y).any() and not np.isnan(w).any())
+    complete = (run.commands.count >= n + run.approach_samples and run.stop_from is None
+                and not np.isnan(y).any() and not np.isnan(w).any())
     w_max = float(run.parameter('servo_sim', 'w_max',
                                 run.parameter('ff_compensator', 'w_max', 0.7)))
     valid = ~np.isnan(y).any(axis=1)

@@ -7,7 +7,8 @@ Pure modules (numpy/scipy, no rclpy):
 * :mod:`ff_common.servo_model` -- the servo loop model (discretization, step kernel,
   :func:`~ff_common.servo_model.simulate`) the compensator's exact check needs;
 * :mod:`ff_common.taught` -- :class:`~ff_common.taught.TaughtData`, dr_m, and
-  JointTrajectory validation.
+  JointTrajectory validation (from a message, from arrays, from CDR bytes);
+* :mod:`ff_common.cdr` -- a numpy decoder of serialized JointTrajectory messages.
 
 :mod:`ff_common.ros` is the one module that imports rclpy: parameters from a
 config dataclass, stamps, diagnostics and every node's ``main`` body.

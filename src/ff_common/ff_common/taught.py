@@ -25,10 +25,11 @@ import numpy as np
 import numpy.typing as npt
 from numpy.typing import NDArray
 
+from ff_common.cdr import CdrError, decode_joint_trajectory, peek_point_count
 from ff_common.validation import check_trajectory
 
 __all__ = ['TaughtData', 'TrajectoryError', 'DifferentialInput', 'max_differential_input',
-           'from_joint_trajectory', 'from_arrays', 'GRID_TOLERANCE']
+           'from_joint_trajectory', 'from_arrays', 'from_cdr', 'GRID_TOLERANCE']
 
 #: A point whose time_from_start is within this many seconds of n*T counts as
 #: on the grid; a trajectory entirely on the grid is taken as it is.
@@ -287,3 +288,31 @@ def _on_grid(names: tuple[str, ...], times: NDArray[np.float64],
     resampled = np.column_stack([np.interp(grid, times, positions[:, j])
                                  for j in range(len(names))])
     return TaughtData(names, period, resampled, t0, resampled=True)
+
+
+def from_cdr(data: bytes | memoryview, period: float, *, expected_joints: Sequence[str] = (),
+             max_samples: int | None = None) -> TaughtData:
+    """:func:`from_joint_trajectory` of a serialized JointTrajectory (a ``raw=True`` message).
+
+    The point count is read from the header first, so a trajectory above
+    ``max_samples`` is refused before anything is decoded; the points are
+    decoded into arrays without a Python object per point
+    (:func:`ff_common.cdr.decode_joint_trajectory`). Same checks and errors as
+    :func:`from_joint_trajectory`; malformed bytes are a :class:`TrajectoryError` too.
+    """
+    try:
+        names, count = peek_point_count(data)
+        _check_names(tuple(names), expected_joints)
+        _check_count(count, max_samples)
+        decoded = decode_joint_trajectory(data)
+    except (CdrError, ValueError) as exc:
+        if isinstance(exc, TrajectoryError):
+            raise
+        raise TrajectoryError(str(exc)) from None
+    sec, nsec = np.divmod(decoded.times_ns, 1_000_000_000)
+    times = sec.astype(float) + 1e-9 * nsec.astype(float)
+    return from_arrays(decoded.joint_names, times, decoded.positions, period,
+                       velocities=decoded.velocities if decoded.velocities.size else None,
+                       accelerations=(decoded.accelerations if decoded.accelerations.size
+                                      else None),
+                       expected_joints=expected_joints, max_samples=max_samples)

@@ -97,6 +97,10 @@ class JointFeedback:
             return math.inf
         return now - min(self._stamp[n] for n in names)
 
+    def last(self, names: Sequence[str]) -> NDArray[np.float64]:
+        """Latest positions [rad] of ``names`` whatever their age (KeyError if never heard)."""
+        return np.array([self._position[n] for n in names])
+
     def positions(self, names: Sequence[str], now: float) -> NDArray[np.float64]:
         """Latest positions [rad] of ``names``, in that order, if fresh.
 
@@ -116,7 +120,7 @@ class JointFeedback:
             message = (f'joint_states is stale: the last message is {age:.3f} s old '
                        f'(feedback_timeout {self.timeout:g} s)')
             raise FeedbackError(message)
-        return np.array([self._position[n] for n in names])
+        return self.last(names)
 
 
 def check_start(actual: npt.ArrayLike, expected: npt.ArrayLike, names: Sequence[str],

@@ -42,7 +42,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ff_common.deadline import DeadlineStreamer, StreamStats
 from ff_common.ros import (changed_values, declare_config, diagnostic_array,
                            read_config_values, spin_node, stamp_from_ns)
-from ff_common.taught import from_joint_trajectory
+from ff_common.taught import from_cdr
 from numpy.typing import NDArray
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
@@ -151,6 +151,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             DiagnosticStatus.OK, 'waiting for taught_data', [])
         self._abort_reason = ''
         self._pending_abort = ''
+        self._feedback_grace_until = 0.0
         self._stream_prep: Prepared | None = None
         self._waiting_timer: Timer | None = None
         self._create_entities()
@@ -170,7 +171,10 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self.mirror_pub = (self.create_lifecycle_publisher(Float64MultiArray, mirror, stream_qos)
                            if mirror else None)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointTrajectory, 'taught_data', self._on_taught_data, TAUGHT_QOS)
+        # raw: the CDR bytes are decoded on the worker thread into arrays
+        # (ff_common.cdr), not into one Python object per point on the executor.
+        self.create_subscription(JointTrajectory, 'taught_data', self._on_taught_data, TAUGHT_QOS,
+                                 raw=True)
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, FEEDBACK_QOS)
         self.create_service(Trigger, '~/start', self._on_start)
         self.create_service(Trigger, '~/stop', self._on_stop)
@@ -249,23 +253,23 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         return bool((worker is not None and worker.is_alive())
                     or (streamer is not None and streamer.running))
 
-    def _on_taught_data(self, msg: JointTrajectory) -> None:
+    def _on_taught_data(self, data: bytes) -> None:
         if not self.active:
             self._reject('the node is not active (lifecycle); activate it first')
             return
         if self.busy():
             self._reject('a trajectory is being prepared or streamed; call ~/stop first')
             return
-        worker = threading.Thread(target=self._prepare_and_start, args=(msg, self.cfg),
+        worker = threading.Thread(target=self._prepare_and_start, args=(data, self.cfg),
                                   name='ff_prepare', daemon=True)
         self._worker = worker
         worker.start()
 
-    def _prepare(self, msg: Any, cfg: CompensatorConfig) -> Prepared | None:
+    def _prepare(self, data: bytes, cfg: CompensatorConfig) -> Prepared | None:
         """Validate and prepare from the current feedback; None (rejected) on any defect."""
         try:
-            taught = from_joint_trajectory(msg, cfg.period, expected_joints=cfg.joint_names,
-                                           max_samples=cfg.max_samples)
+            taught = from_cdr(data, cfg.period, expected_joints=cfg.joint_names,
+                              max_samples=cfg.max_samples)
             start = self.feedback.positions(taught.joint_names, time.monotonic())
             prep = prepare(taught, cfg, start=start)
         except ValueError as exc:  # TrajectoryError, FeedbackError, StartStateError, infeasible
@@ -285,8 +289,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self._publish_status(*self._selection_status)
         return prep
 
-    def _prepare_and_start(self, msg: Any, cfg: CompensatorConfig) -> None:
-        prep = self._prepare(msg, cfg)
+    def _prepare_and_start(self, data: bytes, cfg: CompensatorConfig) -> None:
+        prep = self._prepare(data, cfg)
         if prep is not None and cfg.start == 'on_taught_data':
             ok, message = self.start_stream()
             if not ok:
@@ -385,11 +389,15 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                tolerance: NDArray[np.float64]) -> None:
         """The watchdog, on the stream thread after sample n: feedback, path error,
         subscribers. A cause found here stops the stream from sample n + 1 on."""
-        try:
-            y = self.feedback.positions(names, time.monotonic())
-        except FeedbackError as exc:
-            self._pending_abort = f'feedback lost: {exc}'
+        now = time.monotonic()
+        if self.feedback.unknown(names) or (self.feedback.age(names, now) > self.feedback.timeout
+                                            and now >= self._feedback_grace_until):
+            try:
+                self.feedback.positions(names, now)
+            except FeedbackError as exc:
+                self._pending_abort = f'feedback lost: {exc}'
             return
+        y = self.feedback.last(names)
         violation = path_violation(prep.reference[min(n, prep.reference.shape[0] - 1)], y,
                                    names, tolerance)
         if violation is not None:
@@ -398,6 +406,9 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             self._pending_abort = f'{self.command_pub.topic_name} lost every subscriber'
 
     def _on_stall(self, n: int, lateness: float) -> None:
+        # The stream itself was late: a robot that answers commands (a lockstep drive)
+        # had nothing to answer, so its feedback gets feedback_timeout to resume.
+        self._feedback_grace_until = time.monotonic() + self.feedback.timeout
         cfg = self.cfg
         self.get_logger().warn(f'stream stalled {lateness * 1e3:.1f} ms before sample {n} '
                                f'(stall_budget {cfg.stall_budget * 1e3:g} ms): '
@@ -494,8 +505,11 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                 ('worst stall [ms]', f'{s.worst_stall * 1e3:.3f}'),
                 ('shifted [ms]', f'{s.shifted * 1e3:.3f}'), ('on_stall', self.cfg.on_stall),
                 ('streams completed', str(self.streams_completed))]
+        prep = self._stream_prep
+        if prep is not None and prep.approach_samples:
+            rows.append(('approach samples', str(prep.approach_samples)))
         if s.stop_reason:
-            rows.append(('stop reason', s.stop_reason))
+            rows += [('stop reason', s.stop_reason), ('stop from sample', str(self._tail_start))]
         return rows
 
     def _publish_status(self, level: bytes, message: str, rows: list[tuple[str, str]],
