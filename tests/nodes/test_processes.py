@@ -51,8 +51,10 @@ def processes():
 
 def test_remapped_compensator_and_servo_processes(graph, processes):
     r = ramp_trajectory(300)
-    cell = {'modified_taught_data': '/cell/commands'}
-    processes('servo_sim', 'node', {}, {**cell, 'joint_states': '/cell/joint_states'})
+    cell = {'modified_taught_data': '/cell/commands', 'joint_states': '/cell/joint_states'}
+    processes('servo_sim', 'node', {'joint_names': ['joint1', 'joint2'],
+                                    'initial_positions': [float(v) for v in r[0]],
+                                    'command_timeout': 2.0}, cell)
     processes('ff_compensator', 'node', {'wait_for_subscribers': 2, 'start_delay': 0.1},
               {**cell, 'taught_data': '/cell/taught'})
     probe = graph.node('probe')
@@ -63,14 +65,20 @@ def test_remapped_compensator_and_servo_processes(graph, processes):
     wait_for(lambda: pub.get_subscription_count() >= 1, timeout=20, what='the compensator process')
     wait_for(lambda: probe.count_publishers('/cell/joint_states') >= 1, timeout=20,
              what='the servo process')
+    wait_for(lambda: len(states) > 0, timeout=20, what='the servo broadcasting at rest')
     pub.publish(trajectory_msg(r))
-    wait_for(lambda: len(commands) == len(r) and len(states) == len(r), timeout=30,
+
+    def answers():      # the servo also broadcasts its state at rest, stamped now
+        sent = {(m.header.stamp.sec, m.header.stamp.nanosec) for m in list(commands)}
+        return [m for m in list(states) if (m.header.stamp.sec, m.header.stamp.nanosec) in sent]
+
+    wait_for(lambda: len(commands) == len(r) and len(answers()) == len(r), timeout=30,
              what='every sample through both processes')
     mu = select_pole_for_trajectory(r, 0.7, 150.0, 0.002).mu
     u = compensate(r, mu, 150.0, 37.5, 0.002)
     np.testing.assert_allclose([m.position for m in commands], u, rtol=0, atol=1e-15)
     y, _, _ = simulate(u, 37.5, 150.0, 0.002, 0.7)
-    np.testing.assert_allclose([m.position for m in states], y, rtol=0, atol=1e-15)
+    np.testing.assert_allclose([m.position for m in answers()], y, rtol=0, atol=1e-15)
 
 
 def test_invalid_start_parameter_exits_with_reason(processes):

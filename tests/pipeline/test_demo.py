@@ -42,7 +42,14 @@ def test_counts_stamps_and_offline_reproduction(demo_bag):
     n = run.taught.shape[0]
     assert run.counts['/taught_data'] == 1
     assert run.commands.count == run.states.count == run.inputs.count == n
-    np.testing.assert_array_equal(np.diff(run.commands.stamps), 2_000_000)
+    # Stamps are the due times t0 + n T; a stall of this (loaded) machine re-times the
+    # rest of the stream (on_stall: shift), so every gap beyond T is a counted stall and
+    # the gaps add up to the stream's own 'shifted' figure (recorded to 1 us).
+    gaps = np.diff(run.commands.stamps)
+    assert np.all(gaps >= 2_000_000)
+    extra = gaps[gaps != 2_000_000] - 2_000_000
+    assert extra.size <= int(run.stream['stalls'])
+    assert extra.sum() * 1e-6 == pytest.approx(float(run.stream['shifted [ms]']), abs=1e-3)
     np.testing.assert_array_equal(run.states.stamps, run.commands.stamps)
     mu = float(run.selection['mu [1/s]'])
     np.testing.assert_allclose(run.commands.position,

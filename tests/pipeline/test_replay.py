@@ -277,15 +277,33 @@ def test_recorded_taught_data_drives_a_fresh_compensator_and_servo(graph, demo_b
     run = load_run(demo_bag)
     comp = graph.add(CompensatorNode(context=graph.context, parameter_overrides=[
         Parameter('wait_for_subscribers', value=1), Parameter('start_delay', value=0.2)]))
-    graph.add(ServoSimNode(context=graph.context))
+    # The stand-in robot rests where the recorded run started (the compensator refuses
+    # a trajectory that does not start where the robot is).
+    graph.add(ServoSimNode(context=graph.context, parameter_overrides=[
+        Parameter('joint_names', value=list(run.joint_names)),
+        Parameter('initial_positions', value=[float(v) for v in run.taught[0]]),
+        Parameter('command_timeout', value=2.0)]))
     probe = graph.node('probe')
     states: list[Any] = []
-    probe.create_subscription(JointState, '/joint_states', states.append,
-                              QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE))
-    wait_for(lambda: comp.command_pub.get_subscription_count() >= 1, what='servo matched')
+    commands: list[Any] = []
+    qos = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+    probe.create_subscription(JointState, '/joint_states', states.append, qos)
+    probe.create_subscription(JointState, '/modified_taught_data', commands.append, qos)
+    wait_for(lambda: comp.command_pub.get_subscription_count() >= 2, what='servo matched')
     wait_for(lambda: probe.count_publishers('/joint_states') >= 1, what='servo outputs')
+    wait_for(lambda: not comp.feedback.unknown(list(run.joint_names)), what='joint_states')
     options = ReplayOptions(topics=('/taught_data',), delay=0.2, grace=0.0)
     graph.add(ReplayNode(load_selection(demo_bag, options), options, context=graph.context))
-    wait_for(lambda: len(states) == run.taught.shape[0], timeout=30.0, what='every answer')
+
+    def stamp(m: Any) -> int:
+        return m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+
+    def answers() -> list[Any]:       # the drive also broadcasts joint_states at rest
+        sent = {stamp(m) for m in list(commands)}
+        return [m for m in list(states) if stamp(m) in sent]
+
+    wait_for(lambda: len(commands) == run.taught.shape[0]
+             and len(answers()) == run.taught.shape[0], timeout=30.0, what='every answer')
     np.testing.assert_array_equal(comp.prepared.commands, run.commands.position)
-    np.testing.assert_array_equal(np.array([m.position for m in states]), run.states.position)
+    np.testing.assert_array_equal(np.array([m.position for m in answers()]),
+                                  run.states.position)
