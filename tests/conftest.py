@@ -41,3 +41,22 @@ def graph():
         yield g
     finally:
         g.close()
+
+
+def pytest_collection_finish(session):
+    """Refuse to run ROS tests on a domain that already carries a pipeline.
+
+    The session's domain is random unless FF_TEST_DOMAIN_ID is inherited; two
+    sessions on one domain would take each other's messages and fail later with
+    misleading errors, so say so at once instead.
+    """
+    if not any(item.get_closest_marker('ros') for item in session.items):
+        return
+    from ff_bringup.pipeline import foreign_pipeline
+
+    domain = int(os.environ['ROS_DOMAIN_ID'])
+    found = foreign_pipeline(domain)
+    if found:
+        pytest.exit(f'ROS_DOMAIN_ID {domain} already has a pipeline on it ({", ".join(found)}); '
+                    'another test session or demo runs there. Unset FF_TEST_DOMAIN_ID (a fresh '
+                    'domain is drawn) or stop the other run.', returncode=3)

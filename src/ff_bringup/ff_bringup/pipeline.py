@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, TypeAlias
 
 __all__ = ['NodeSpec', 'PipelineResult', 'run_pipeline', 'executable', 'ros_args',
-           'fresh_domain_env']
+           'fresh_domain_env', 'foreign_pipeline', 'PIPELINE_NODES', 'PIPELINE_TOPICS']
 
 
 def executable(package: str, name: str) -> str:
@@ -99,6 +99,13 @@ class PipelineResult:
 #: (taught_data needs no gate: it is transient_local.)
 READY_SUBSCRIBERS = {'/modified_taught_data': 2, '/joint_states': 1, '/control_input': 1}
 
+#: What marks a pipeline on a domain: its nodes, or publishers of its topics.
+PIPELINE_NODES = ('ff_compensator', 'servo_sim', 'trajectory_planner', 'recorder')
+PIPELINE_TOPICS = ('/taught_data', '/modified_taught_data', '/joint_states', '/control_input')
+#: How long discovery is given to show a pipeline already on the domain [s] (Fast DDS on
+#: a loaded 2-core machine has been seen to need more than a second).
+DISCOVERY_WINDOW = 2.0
+
 
 class _Monitor:
     """A small in-process node that follows the run on /diagnostics.
@@ -142,6 +149,22 @@ class _Monitor:
                 self.answered = int(values.get('commands', values.get('steps', 0)))
             if status.level == self._error_level and 'rejected' in status.message:
                 self.errors.append(status.message)
+
+    def foreign_pipeline(self, seconds: float = DISCOVERY_WINDOW) -> list[str]:
+        """Pipeline nodes, and publishers of pipeline topics, already on this domain.
+
+        Discovery is given up to ``seconds``; the answer comes as soon as one is seen.
+        """
+        end = time.monotonic() + seconds
+        while True:
+            found = [f'node {ns.rstrip("/")}/{name}'
+                     for name, ns in self.node.get_node_names_and_namespaces()
+                     if name in PIPELINE_NODES]
+            found += [f'a publisher of {topic}' for topic in PIPELINE_TOPICS
+                      if self.node.count_publishers(topic)]
+            if found or time.monotonic() >= end:
+                return found
+            self.spin_for(0.1)
 
     def wait_for_subscribers(self, counts: Mapping[str, int], timeout: float) -> str:
         """Spin until each topic has its count of subscribers; '' or an error message."""
@@ -276,6 +299,25 @@ def _follow(result: PipelineResult, monitor: _Monitor, procs: Processes, *, t_st
     result.p99_lateness_ms = float(s.get('p99 lateness [ms]', 0.0) or 0.0)
 
 
+def _domain_in_use(monitor: _Monitor, env: Mapping[str, str]) -> str:
+    """'' or why the run must not start: another pipeline is on the domain already."""
+    found = monitor.foreign_pipeline()
+    if not found:
+        return ''
+    return (f'ROS_DOMAIN_ID {env["ROS_DOMAIN_ID"]} already has a pipeline on it '
+            f'({", ".join(found)}): its nodes would take this run\'s messages. Stop it, or '
+            f'run on a free domain (unset ROS_DOMAIN_ID to get a fresh one)')
+
+
+def foreign_pipeline(domain_id: int, seconds: float = DISCOVERY_WINDOW) -> list[str]:
+    """Pipeline nodes and topic publishers already on ``domain_id`` (after ``seconds``)."""
+    monitor = _Monitor({'ROS_DOMAIN_ID': str(domain_id)})
+    try:
+        return monitor.foreign_pipeline(seconds)
+    finally:
+        monitor.close()
+
+
 def run_pipeline(bag: str | Path, *, compensator: Mapping[str, Any] | None = None,
                  servo: Mapping[str, Any] | None = None,
                  planner: Mapping[str, Any] | None = None,
@@ -320,8 +362,8 @@ def run_pipeline(bag: str | Path, *, compensator: Mapping[str, Any] | None = Non
     monitor = _Monitor(env)
     t_start = time.monotonic()
     try:
-        result.error = _start_all(_specs(bag, compensator, servo, planner), procs, monitor,
-                                  logs, env)
+        result.error = _domain_in_use(monitor, env) or _start_all(
+            _specs(bag, compensator, servo, planner), procs, monitor, logs, env)
         _follow(result, monitor, procs, t_start=t_start, timeout=timeout, progress=progress)
         monitor.spin_for(0.5)    # let the recorder take the last samples
     finally:
