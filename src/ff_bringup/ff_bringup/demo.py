@@ -73,6 +73,21 @@ def _cartesian_lines(metrics: RunMetrics) -> list[str]:
              f'max {c_max * 1e3:.3f}  (distance to the reference path)')]
 
 
+def _stall_lines(run: RunData) -> list[str]:
+    """The recorded stream's stalls and how it ended (bags of a compensator that counts them)."""
+    st = run.stream
+    if 'stalls' not in st:
+        return []
+    stalls = (f'  stalls             {st["stalls"]} beyond the stall budget (on_stall '
+              f'{st.get("on_stall", "?")}), worst {st.get("worst stall [ms]", "?")} ms, '
+              f'stream re-timed by {st.get("shifted [ms]", "?")} ms')
+    lines = [stalls]
+    if st.get('stop reason'):
+        lines.append(f'  ended early        {st["stop reason"]} (controlled stop from command '
+                     f'{st.get("stop from sample", "?")})')
+    return lines
+
+
 def format_report(run: RunData, metrics: RunMetrics, result: PipelineResult | None = None) -> str:
     """The demo's (and the report's) one-screen summary of a run."""
     names = run.joint_names
@@ -93,6 +108,7 @@ def format_report(run: RunData, metrics: RunMetrics, result: PipelineResult | No
                      f'{result.max_lateness_ms:.2f} ms, p99 {result.p99_lateness_ms:.2f} ms')
     lines.append(f'  in the bag         {metrics.n_taught} taught, {metrics.n_commands} commands, '
                  f'{metrics.n_states} joint states')
+    lines += _stall_lines(run)
     lines.append('tracking (r - y):')
     lines.append(f'  RMS error [mrad]   {_fmt_joints(metrics.rms_error, names, 1e3, ".3f")}')
     lines.append(f'  max error [mrad]   {_fmt_joints(metrics.max_error, names, 1e3, ".3f")}')

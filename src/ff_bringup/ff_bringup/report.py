@@ -316,7 +316,24 @@ def report_numbers(run: RunData, *, window: tuple[float, float] | None = None,
         'saturated': [int(v) for v in metrics.saturated],
         'notes': notes,
     }
+    if 'stalls' in run.stream:      # bags of a compensator that counts its stalls
+        numbers['stream'] = stream_numbers(run.stream)
     return numbers
+
+
+def stream_numbers(status: dict[str, str]) -> dict[str, Any]:
+    """The compensator's recorded stream status as numbers: samples, lateness [ms],
+    stalls (count, total, worst and the re-timing they caused, in ms), the stall
+    policy, and how the stream ended."""
+    def number(key: str) -> float:
+        return float(status.get(key, 'nan') or 'nan')
+
+    return {'state': status.get('state', ''), 'published': int(number('published')),
+            'total': int(number('total')), 'late': int(number('late')),
+            'max_lateness_ms': number('max lateness [ms]'), 'stalls': int(number('stalls')),
+            'stall_time_ms': number('stall time [ms]'),
+            'worst_stall_ms': number('worst stall [ms]'), 'shifted_ms': number('shifted [ms]'),
+            'on_stall': status.get('on_stall', ''), 'stop_reason': status.get('stop reason', '')}
 
 
 def format_text(run: RunData, metrics: RunMetrics, numbers: dict[str, Any],
