@@ -55,6 +55,9 @@ bench: build
 	$(RUN) python bench/bench_core.py
 	$(RUN) python bench/bench_planner.py
 	$(RUN) python bench/bench_stream.py
+	$(RUN) python bench/bench_stop.py
+	$(RUN) python bench/bench_stall.py
+	$(RUN) python bench/bench_cdr.py
 
 table1: build
 	$(RUN) ros2 run ff_bringup table1
