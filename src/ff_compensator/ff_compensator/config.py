@@ -17,11 +17,12 @@ from ff_common.deadline import STALL_POLICIES, StallPolicy
 from ff_common.validation import check_positive
 
 from .compensator import Discretization
+from .optimal import OBJECTIVES, Objective
 
 __all__ = ['Selection', 'Discretization', 'StartMode', 'CompensatorConfig', 'validate',
            'ConfigError']
 
-Selection = Literal['paper', 'exact', 'none']
+Selection = Literal['paper', 'exact', 'optimal', 'none']
 StartMode = Literal['on_taught_data', 'on_service']
 
 
@@ -45,8 +46,10 @@ class CompensatorConfig:
         Sample period T in s of taught data and stream (paper: 0.002).
     p : float
         Decay threshold of eq. (21), in (0, 1) (paper: 1e-4, giving eta = 62).
-    selection : {'paper', 'exact', 'none'}
-        'paper': eq. (22) on eq. (19) with Newton-Raphson; 'exact': the
+    selection : {'paper', 'exact', 'optimal', 'none'}
+        'paper': eq. (22) on eq. (19) with Newton-Raphson; 'optimal': the
+        pole of least simulated tracking error whose simulated peak |w| stays
+        within (1 - w_margin) w_max (:mod:`ff_compensator.optimal`); 'exact': the
         fastest pole whose simulated peak |w| stays within w_max; 'none':
         no compensation (u = r, the uncompensated loop).
     discretization : {'zoh', 'tustin'}
@@ -100,6 +103,15 @@ class CompensatorConfig:
     autostart : bool
         Configure and activate the lifecycle node at start-up, so that
         ``ros2 run ff_compensator node`` works alone.
+    objective : {'joint_rms', 'contour_rms'}
+        What ``selection: optimal`` minimizes (contour_rms needs the arm's
+        forward kinematics: offline, through :func:`~ff_compensator.prepare.prepare`).
+    w_margin : float
+        Fraction of w_max that ``selection: optimal`` keeps free, in [0, 1).
+    gain_uncertainty : float
+        Relative uncertainty delta in [0, 1) of the plant's Kv and Kp:
+        ``selection: optimal`` then holds its bound, and takes its objective,
+        in the worst case over the nominal and the corner plants.
     """
 
     kv: float = 150.0
@@ -127,6 +139,9 @@ class CompensatorConfig:
     stall_budget: float = 0.02
     max_samples: int = 300_000
     autostart: bool = True
+    objective: Objective = 'joint_rms'
+    w_margin: float = 0.0
+    gain_uncertainty: float = 0.0
 
     @property
     def mu_range(self) -> tuple[float, float] | None:
@@ -210,6 +225,12 @@ def _cell_problems(cfg: CompensatorConfig) -> list[str | None]:
         out.append(f'path_tolerance must be one or more finite numbers >= 0 rad '
                    f'(0 disables a joint), got {list(tol)!r}')
     out.append(_choice('on_stall', cfg.on_stall, STALL_POLICIES))
+    out.append(_choice('objective', cfg.objective, OBJECTIVES))
+    for name in ('w_margin', 'gain_uncertainty'):
+        value = getattr(cfg, name)
+        if not (isinstance(value, (int, float)) and not isinstance(value, bool)
+                and 0.0 <= value < 1.0):
+            out.append(f'{name} must be a number in [0, 1), got {value!r}')
     for name in ('approach', 'autostart'):
         if not isinstance(getattr(cfg, name), bool):
             out.append(f'{name} must be true or false, got {getattr(cfg, name)!r}')

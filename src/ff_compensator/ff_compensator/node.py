@@ -88,7 +88,7 @@ _PARAMS: dict[str, tuple[str, bool]] = {
     'w_max': ('control-input limit w_m [rad/s]', False),
     'period': ('sample period T [s] of taught data and stream', False),
     'p': ('decay threshold of eq. (21), in (0, 1)', False),
-    'selection': ('pole selection: paper | exact | none (uncompensated)', False),
+    'selection': ('pole selection: paper | exact | optimal | none (uncompensated)', False),
     'discretization': ('discretization of F(s): zoh | tustin', False),
     'pole': ('fixed pole mu [1/s] (< 0) overriding the selection; 0.0 = select', False),
     'mu_fastest': ('fastest pole searched [1/s]; 0.0 = -10 Kv', False),
@@ -110,6 +110,11 @@ _PARAMS: dict[str, tuple[str, bool]] = {
     'stall_budget': ('lateness that counts as a stall [s]', False),
     'max_samples': ('largest accepted trajectory [samples]', False),
     'autostart': ('configure and activate at start-up', True),
+    'objective': ('what selection: optimal minimizes: joint_rms (contour_rms: offline only)',
+                  False),
+    'w_margin': ('fraction of w_max that selection: optimal keeps free, in [0, 1)', False),
+    'gain_uncertainty': ('relative uncertainty of the plant gains for selection: optimal',
+                         False),
 }
 _DEFAULTS = CompensatorConfig()
 
@@ -409,7 +414,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         # The stream itself was late: a robot that answers commands (a lockstep drive)
         # had nothing to answer, so its feedback gets feedback_timeout to resume.
         self._feedback_grace_until = time.monotonic() + self.feedback.timeout
-        cfg = self.cfg
+        prep = self._stream_prep          # the running stream's own policy, not a later change
+        cfg = prep.config if prep is not None else self.cfg
         self.get_logger().warn(f'stream stalled {lateness * 1e3:.1f} ms before sample {n} '
                                f'(stall_budget {cfg.stall_budget * 1e3:g} ms): '
                                f'on_stall={cfg.on_stall}', throttle_duration_sec=1.0)
@@ -417,7 +423,14 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             self.abort(f'stall of {lateness * 1e3:.1f} ms (on_stall: abort)')
 
     def abort(self, cause: str) -> None:
-        """End the stream with a controlled stop and an ERROR naming ``cause``."""
+        """End the stream with a controlled stop and an ERROR naming ``cause``.
+
+        Once a stop is under way (requested, or an earlier abort) it is kept, and so
+        is its reason: a later cause is only logged.
+        """
+        if self.stop_plan is not None:
+            self.get_logger().warn(f'while stopping: {cause}', throttle_duration_sec=1.0)
+            return
         self._abort_reason = cause
         self.get_logger().error(f'stream aborted, stopping: {cause}')
         self.end_stream(f'aborted: {cause}')
@@ -503,9 +516,10 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                 ('p99 lateness [ms]', f'{s.percentile(99) * 1e3:.3f}'),
                 ('stalls', str(s.stalls)), ('stall time [ms]', f'{s.stall_time * 1e3:.3f}'),
                 ('worst stall [ms]', f'{s.worst_stall * 1e3:.3f}'),
-                ('shifted [ms]', f'{s.shifted * 1e3:.3f}'), ('on_stall', self.cfg.on_stall),
-                ('streams completed', str(self.streams_completed))]
+                ('shifted [ms]', f'{s.shifted * 1e3:.3f}')]
         prep = self._stream_prep
+        rows += [('on_stall', (prep.config if prep is not None else self.cfg).on_stall),
+                 ('streams completed', str(self.streams_completed))]
         if prep is not None and prep.approach_samples:
             rows.append(('approach samples', str(prep.approach_samples)))
         if s.stop_reason:

@@ -18,6 +18,7 @@ ROS-free function so that tests, the demo and the report share it:
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -32,6 +33,7 @@ from .approach import approach_duration, approach_profile
 from .compensator import compensate, simulated_peak
 from .config import CompensatorConfig
 from .feedback import StartStateError, check_start
+from .optimal import OptimalSelection, select_pole_optimal
 from .pole_selection import (decay_horizon, peak_control_input, select_pole_exact,
                              select_pole_for_trajectory)
 
@@ -44,7 +46,10 @@ _APPROACH_STRETCH = 1.5
 _APPROACH_TRIES = 8
 
 #: How :func:`prepare` found mu (``'fixed'``: the ``pole`` parameter).
-Source = Literal['paper', 'exact', 'fixed', 'none']
+Source = Literal['paper', 'exact', 'optimal', 'fixed', 'none']
+
+#: Forward kinematics (N, J) [rad] -> (N, 3) [m], for the contouring objective.
+Kinematics = Callable[[NDArray[np.float64]], NDArray[np.float64]]
 
 
 @dataclass(frozen=True)
@@ -94,6 +99,9 @@ class Prepared:
         rest on r[0] (offline use).
     approach_samples : int
         M, samples of the approach (0: none).
+    optimal : OptimalSelection or None
+        The search of ``selection: optimal`` (objective, worst-case error and
+        peak, their plants); None for the other selections.
     """
 
     taught: TaughtData
@@ -114,6 +122,7 @@ class Prepared:
     reference: NDArray[np.float64]
     start: NDArray[np.float64] | None = None
     approach_samples: int = 0
+    optimal: OptimalSelection | None = None
 
     @property
     def within_limit(self) -> bool:
@@ -121,10 +130,19 @@ class Prepared:
         return bool(np.all(self.simulated_peak <= self.config.w_max))
 
 
+def _select_optimal(r: NDArray[np.float64], cfg: CompensatorConfig,
+                    fk: Kinematics | None) -> OptimalSelection:
+    return select_pole_optimal(r, cfg.w_max, cfg.kv, cfg.kp, cfg.period,
+                               discretization=cfg.discretization, mu_range=cfg.mu_range,
+                               w_margin=cfg.w_margin, objective=cfg.objective, fk=fk,
+                               gain_uncertainty=cfg.gain_uncertainty, check_finite=False)
+
+
 def _select(r: NDArray[np.float64], cfg: CompensatorConfig,
             start: NDArray[np.float64] | None
             ) -> tuple[float | None, Source, int, bool, str]:
-    """mu, its source, iterations, convergence and note, from the taught data alone."""
+    """mu, its source, iterations, convergence and note, from the taught data alone
+    (the selections other than 'optimal')."""
     if cfg.pole != 0.0:
         return float(cfg.pole), 'fixed', 0, True, ''
     if cfg.selection == 'none':
@@ -178,7 +196,7 @@ def _approach_stream(r: NDArray[np.float64], mu: float | None, cfg: CompensatorC
 
 
 def prepare(taught: TaughtData, cfg: CompensatorConfig, *,
-            start: npt.ArrayLike | None = None) -> Prepared:
+            start: npt.ArrayLike | None = None, fk: Kinematics | None = None) -> Prepared:
     """Select mu for ``taught`` under ``cfg`` and compute the command stream.
 
     The taught array is checked once, here; every core function it calls
@@ -195,6 +213,8 @@ def prepare(taught: TaughtData, cfg: CompensatorConfig, *,
         Given, it must lie within ``cfg.start_tolerance`` of r[0] (or, with
         ``cfg.approach``, an approach is prepended), and the exact check
         starts from it. None (offline use): the robot is taken at rest on r[0].
+    fk : callable, optional
+        Forward kinematics, for ``selection: optimal`` with ``objective: contour_rms``.
 
     Returns
     -------
@@ -222,7 +242,15 @@ def prepare(taught: TaughtData, cfg: CompensatorConfig, *,
         check_start(y0, r[0], taught.joint_names, cfg.start_tolerance)
     eta = decay_horizon(cfg.kv, cfg.period, cfg.p)
     dr = max_differential_input(r, check_finite=False)
-    mu, source, iterations, converged, note = _select(r, cfg, None if far else y0)
+    optimal = None
+    mu: float | None
+    source: Source
+    if cfg.selection == 'optimal' and cfg.pole == 0.0:
+        optimal = _select_optimal(r, cfg, fk)
+        mu, source, iterations, converged, note = (optimal.mu, 'optimal',
+                                                   len(optimal.evaluations), True, optimal.note)
+    else:
+        mu, source, iterations, converged, note = _select(r, cfg, None if far else y0)
     if far:
         assert y0 is not None
         reference, u, sim, m = _approach_stream(r, mu, cfg, y0)
@@ -235,7 +263,7 @@ def prepare(taught: TaughtData, cfg: CompensatorConfig, *,
                     predicted_peak=predicted, simulated_peak=np.asarray(sim, dtype=float),
                     iterations=int(iterations), converged=bool(converged), note=note or '',
                     commands=u, compute_time=time.perf_counter() - t0, reference=reference,
-                    start=y0, approach_samples=m)
+                    start=y0, approach_samples=m, optimal=optimal)
 
 
 def summary_rows(prep: Prepared) -> list[tuple[str, str]]:
@@ -266,6 +294,8 @@ def summary_rows(prep: Prepared) -> list[tuple[str, str]]:
     ]
     if prep.note:
         rows.append(('note', prep.note))
+    if prep.optimal is not None:
+        rows += _optimal_rows(prep.optimal)
     if prep.start is not None:
         gap = np.abs(prep.start - prep.taught.positions[0])
         start = (f'{float(np.max(gap)):.6f} rad from r[0] at most '
@@ -274,6 +304,16 @@ def summary_rows(prep: Prepared) -> list[tuple[str, str]]:
                     if prep.approach_samples else 'none')
         rows += [('start state', start), ('approach', approach)]
     return rows
+
+
+def _optimal_rows(opt: OptimalSelection) -> list[tuple[str, str]]:
+    unit = 'mrad' if opt.objective == 'joint_rms' else 'mm'
+    error = f'{opt.error * 1e3:.4f} (worst plant: {opt.worst_error_plant})'
+    bound = (f'{opt.bound:.4f} (worst peak {float(np.max(opt.peak)):.4f}, '
+             f'plant: {opt.worst_peak_plant})')
+    return [('objective', opt.objective), (f'simulated error [{unit}]', error),
+            ('peak bound [rad/s]', bound),
+            ('fastest feasible mu [1/s]', f'{opt.fastest_feasible:.3f}')]
 
 
 def format_summary(rows: list[tuple[str, str]], title: str = 'pole selection') -> str:
