@@ -240,7 +240,7 @@ class DeadlineStreamer:
         """
         self._stop.set()
 
-    def replace_tail(self, make_tail: Callable[[int], int], reason: str) -> int:
+    def replace_tail(self, make_tail: Callable[[int], int | None], reason: str) -> int:
         """Replace the samples not yet published, atomically between two samples.
 
         Parameters
@@ -248,18 +248,22 @@ class DeadlineStreamer:
         make_tail : callable
             ``make_tail(n_next) -> total``: called with the index of the first
             sample not yet published; it sets up what ``publish`` sends from
-            ``n_next`` on and returns the new total (>= ``n_next``).
+            ``n_next`` on and returns the new total (>= ``n_next``), or None to
+            leave the stream as it is (e.g. a tail is already in place).
         reason : str
             Why the stream ends early; kept in ``stats.stop_reason``.
 
         Returns
         -------
         int
-            The new total.
+            The total in force afterwards.
         """
         with self._lock:
             n_next = self.stats.published
-            total = int(make_tail(n_next))
+            new = make_tail(n_next)
+            if new is None:
+                return self.stats.total
+            total = int(new)
             if total < n_next:
                 msg = f'make_tail must return a total >= {n_next}, got {total}'
                 raise ValueError(msg)
@@ -304,6 +308,8 @@ class DeadlineStreamer:
                     if n >= stats.total:      # the tail was replaced by a shorter one
                         break
                     self._publish(n, self.t0_stamp_ns + n * self._period_ns + offset)
+                    if n >= stats.total:      # ... by publish itself: n was not sent
+                        break
                     stats.published += 1
                 self._count_lateness(late_ns * 1e-9)
                 n += 1

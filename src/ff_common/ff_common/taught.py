@@ -226,7 +226,7 @@ def _check_finite_field(field: str, values: NDArray[np.float64] | None,
     bad = np.argwhere(~np.isfinite(values))
     if bad.size:
         i, j = (int(k) for k in bad[0])
-        msg_ = f'points[{i}].{field}[{j}] ({names[j]}) is not finite: {values[i, j]!r}'
+        msg_ = f'points[{i}].{field}[{j}] ({names[j]}) is not finite: {float(values[i, j])!r}'
         raise TrajectoryError(msg_)
 
 

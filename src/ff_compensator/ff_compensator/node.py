@@ -411,11 +411,15 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             self._pending_abort = f'{self.command_pub.topic_name} lost every subscriber'
 
     def _on_stall(self, n: int, lateness: float) -> None:
-        # The stream itself was late: a robot that answers commands (a lockstep drive)
-        # had nothing to answer, so its feedback gets feedback_timeout to resume.
-        self._feedback_grace_until = time.monotonic() + self.feedback.timeout
         prep = self._stream_prep          # the running stream's own policy, not a later change
         cfg = prep.config if prep is not None else self.cfg
+        # The stream itself was late: a robot that answers commands (a lockstep drive)
+        # had nothing to answer, so its feedback gets feedback_timeout to resume, if it
+        # was fresh when the stall began (constant stalls cannot hide a dead robot).
+        now = time.monotonic()
+        names = list(prep.taught.joint_names) if prep is not None else []
+        if self.feedback.age(names, now) - lateness <= self.feedback.timeout:
+            self._feedback_grace_until = now + self.feedback.timeout
         self.get_logger().warn(f'stream stalled {lateness * 1e3:.1f} ms before sample {n} '
                                f'(stall_budget {cfg.stall_budget * 1e3:g} ms): '
                                f'on_stall={cfg.on_stall}', throttle_duration_sec=1.0)
@@ -451,7 +455,9 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         assert prep is not None
         cfg = prep.config
 
-        def make_tail(n_next: int) -> int:
+        def make_tail(n_next: int) -> int | None:
+            if self.stop_plan is not None:     # another early end got there first
+                return None
             self._tail_start = n_next
             if n_next < 2:             # at most u[0] was sent: the robot is at rest there
                 self.stop_plan = stop_profile(self._rows[0], np.zeros(self._rows.shape[1]),
@@ -463,8 +469,11 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             self.stop_plan = plan
             return n_next + int(plan.positions.shape[0])
 
+        placed = self.stop_plan is None
         streamer.replace_tail(make_tail, reason)
         plan = self.stop_plan
+        if not placed:
+            return True, 'already stopping'
         assert plan is not None
         message = (f'stopping: at rest in {plan.duration * 1e3:.0f} ms '
                    f'(from {np.max(np.abs(plan.velocity)):.4f} rad/s at '
