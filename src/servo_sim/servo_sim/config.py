@@ -5,16 +5,29 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from numbers import Real
-from typing import Literal, get_args
+from typing import Any, Literal, get_args
 
-from ff_common.validation import check_positive
+from ff_common.validation import check_nonnegative, check_positive
 
-__all__ = ['Mode', 'MODEL_FIELDS', 'ServoConfig', 'ServoConfigError', 'validate']
+from .drive import Plant
+
+__all__ = ['Mode', 'MODEL_FIELDS', 'PLANT_ARRAYS', 'ServoConfig', 'ServoConfigError', 'plant',
+           'validate']
 
 Mode = Literal['lockstep', 'wall_clock']
 
 #: Fields that change the drive's loop model: changed only while the drive is at rest.
-MODEL_FIELDS = ('kp', 'kv', 'w_max', 'period')
+MODEL_FIELDS = ('kp', 'kv', 'w_max', 'period', 'plant_kp', 'plant_kv', 'coulomb_friction',
+                'viscous_friction', 'feedback_resolution')
+
+#: The plant's per-joint options (empty, one value, or one per joint name):
+#: name -> (what empty means, value requirement, unit).
+PLANT_ARRAYS = {
+    'plant_kp': ("the model's kp", '> 0', '1/s'),
+    'plant_kv': ("the model's kv", '> 0', '1/s'),
+    'coulomb_friction': ('0', '>= 0', 'rad/s^2'),
+    'viscous_friction': ('0', '>= 0', '1/s'),
+}
 
 
 class ServoConfigError(ValueError):
@@ -54,6 +67,19 @@ class ServoConfig:
         a drive at rest parks: it stops stepping (the step count freezes)
         while ``joint_states`` keeps being broadcast every T. A drive still
         settling keeps stepping, holding the last command, until it is at rest.
+    plant_kp, plant_kv : tuple of float
+        The gains the simulated plant really has, in 1/s (``kp``/``kv`` stay
+        what the drive is nominally set to and the compensator assumes):
+        empty = ``kp``/``kv``, one value = every joint, or one per joint name.
+    coulomb_friction : tuple of float
+        Coulomb friction Fc in rad/s^2 (>= 0): empty = none, one value or one
+        per joint name.
+    viscous_friction : tuple of float
+        Viscous friction b in 1/s (>= 0): empty = none, one value or one per
+        joint name.
+    feedback_resolution : float
+        Resolution of the measured position in rad (>= 0; 0 = exact): the
+        published position and the position loop's y are multiples of it.
     """
 
     kp: float = 37.5
@@ -66,6 +92,11 @@ class ServoConfig:
     initial_positions: tuple[float, ...] = (0.0, 0.0, 0.0)
     command_timeout: float = 0.1
     idle_timeout: float = 0.5
+    plant_kp: tuple[float, ...] = ()
+    plant_kv: tuple[float, ...] = ()
+    coulomb_friction: tuple[float, ...] = ()
+    viscous_friction: tuple[float, ...] = ()
+    feedback_resolution: float = 0.0
 
 
 def _joint_problems(cfg: ServoConfig) -> list[str]:
@@ -91,9 +122,50 @@ def _joint_problems(cfg: ServoConfig) -> list[str]:
     return problems
 
 
+def _is_number(value: object) -> bool:
+    return isinstance(value, Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _plant_problems(cfg: ServoConfig) -> list[str]:
+    problems = []
+    names = cfg.joint_names
+    count = len(names) if isinstance(names, tuple) else None
+    for field, (empty, requirement, unit) in PLANT_ARRAYS.items():
+        values = getattr(cfg, field)
+        positive = requirement == '> 0'
+        if not isinstance(values, tuple) or not all(
+                _is_number(v) and (v > 0 if positive else v >= 0) for v in values):
+            problems.append(f'{field} must be a list of finite numbers {requirement} [{unit}], '
+                            f'got {values!r}')
+        elif count is not None and len(values) not in (0, 1, count):
+            problems.append(f'{field} must have no value ({empty}), one value (every joint) '
+                            f'or one per joint name ({count}: {list(names)!r}), got '
+                            f'{len(values)}: {list(values)!r}')
+    try:
+        check_nonnegative('feedback_resolution', cfg.feedback_resolution)
+    except ValueError as exc:
+        problems.append(str(exc))
+    return problems
+
+
+def plant(cfg: ServoConfig) -> Plant:
+    """The :class:`~servo_sim.drive.Plant` of a validated ``cfg``.
+
+    Examples
+    --------
+    >>> p = plant(ServoConfig(plant_kv=(120.0,)))
+    >>> p.kp, p.kv, p.coulomb_friction, p.feedback_resolution
+    (None, (120.0,), 0.0, 0.0)
+    """
+    return Plant(kp=cfg.plant_kp or None, kv=cfg.plant_kv or None,
+                 coulomb_friction=cfg.coulomb_friction or 0.0,
+                 viscous_friction=cfg.viscous_friction or 0.0,
+                 feedback_resolution=cfg.feedback_resolution)
+
+
 def validate(cfg: ServoConfig) -> ServoConfig:
-    """Return ``cfg`` (``initial_positions`` as floats), or raise :class:`ServoConfigError`
-    naming each bad field and value.
+    """Return ``cfg`` (``initial_positions`` and the plant's options as floats), or raise
+    :class:`ServoConfigError` naming each bad field and value.
 
     Examples
     --------
@@ -117,6 +189,9 @@ def validate(cfg: ServoConfig) -> ServoConfig:
     if isinstance(cfg.qos_depth, bool) or not isinstance(cfg.qos_depth, int) or cfg.qos_depth < 1:
         problems.append(f'qos_depth must be an integer >= 1, got {cfg.qos_depth!r}')
     problems += _joint_problems(cfg)
+    problems += _plant_problems(cfg)
     if problems:
         raise ServoConfigError('; '.join(problems))
-    return replace(cfg, initial_positions=tuple(float(v) for v in cfg.initial_positions))
+    floats: dict[str, Any] = {name: tuple(float(v) for v in getattr(cfg, name))
+                              for name in ('initial_positions', *PLANT_ARRAYS)}
+    return replace(cfg, feedback_resolution=float(cfg.feedback_resolution), **floats)

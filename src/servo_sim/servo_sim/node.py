@@ -45,9 +45,15 @@ behind a ``joint_state_broadcaster``:
   model steps (the step count freezes) while ``joint_states`` keeps being
   broadcast with the unchanged state. A stream that ends at rest is not an
   error.
-* Parameters that change the loop model (kp, kv, w_max, period) are applied
-  only while the drive is at rest and no command arrived within
-  ``command_timeout``, keeping the state (no jump); otherwise the change is
+* The simulated plant can differ from the compensator's model
+  (:class:`servo_sim.drive.Plant`, ideal by default): ``plant_kp`` /
+  ``plant_kv`` (the gains the plant really has; ``kp`` / ``kv`` stay the
+  nominal ones), ``coulomb_friction``, ``viscous_friction`` (empty, one value
+  or one per joint) and ``feedback_resolution`` (the published position and
+  the position loop's y are multiples of it; the true state is kept).
+* Parameters that change the loop model (kp, kv, w_max, period and the
+  plant's) are applied only while the drive is at rest and no command arrived
+  within ``command_timeout``, keeping the state (no jump); otherwise the change is
   rejected with a reason naming the parameter. ``command_timeout``,
   ``idle_timeout`` and ``initial_positions`` (used by the next reset) change
   at any time; ``joint_names``, ``mode`` and ``qos_depth`` are read-only.
@@ -82,7 +88,7 @@ from ff_common.deadline import DeadlineStreamer
 from ff_common.ros import (changed_values, declare_config, diagnostic_array, ns_from_stamp,
                            read_config_values, spin_node, stamp_from_ns)
 
-from .config import MODEL_FIELDS, ServoConfig, ServoConfigError, validate
+from .config import MODEL_FIELDS, ServoConfig, ServoConfigError, plant, validate
 from .drive import REST_VELOCITY, Drive, commands_differ
 
 __all__ = ['ServoSimNode', 'main']
@@ -101,9 +107,20 @@ _PARAMS: dict[str, tuple[str, bool]] = {
     'command_timeout': ('the stream has ended after this long without a command [s]', False),
     'idle_timeout': (('a drive at rest parks (stops stepping, keeps broadcasting) after '
                       'this long without a command, at least command_timeout [s]'), False),
+    'plant_kp': (("the simulated plant's real position gain [1/s]: empty = kp, one value or "
+                  'one per joint; changed only at rest'), False),
+    'plant_kv': (("the simulated plant's real velocity gain [1/s]: empty = kv, one value or "
+                  'one per joint; changed only at rest'), False),
+    'coulomb_friction': (('Coulomb friction Fc of the plant [rad/s^2]: empty = 0, one value or '
+                          'one per joint; changed only at rest'), False),
+    'viscous_friction': (('viscous friction b of the plant [1/s]: empty = 0, one value or one '
+                          'per joint; changed only at rest'), False),
+    'feedback_resolution': (('resolution of the measured (published, fed back) position [rad]; '
+                             '0 = exact; changed only at rest'), False),
 }
 # Declared here with its own type (declare_config types every list as string[]).
-_DOUBLE_ARRAYS = ('initial_positions',)
+_DOUBLE_ARRAYS = ('initial_positions', 'plant_kp', 'plant_kv', 'coulomb_friction',
+                  'viscous_friction')
 
 _DEFAULTS = ServoConfig()
 _NS = 1_000_000_000
@@ -118,6 +135,16 @@ def _declare(node: Node) -> None:
                                          description=description, read_only=read_only,
                                          dynamic_typing=True)   # [0, 0, 0] is accepted too
         node.declare_parameter(name, list(getattr(_DEFAULTS, name)), descriptor)
+
+
+def _plant_text(cfg: ServoConfig) -> str:
+    """', plant: ...' naming the plant options that differ from the model, or ''."""
+    rows = [f'{name}={list(getattr(cfg, name))}' for name in
+            ('plant_kp', 'plant_kv', 'coulomb_friction', 'viscous_friction')
+            if getattr(cfg, name)]
+    if cfg.feedback_resolution:
+        rows.append(f'feedback_resolution={cfg.feedback_resolution} rad')
+    return f'; plant: {" ".join(rows)}' if rows else ''
 
 
 class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type information
@@ -150,7 +177,8 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
         self.joint_names: list[str] = list(self.cfg.joint_names)
         self._index = {name: i for i, name in enumerate(self.joint_names)}
         cfg = self.cfg
-        self.drive = Drive(cfg.kp, cfg.kv, cfg.period, cfg.w_max, list(cfg.initial_positions))
+        self.drive = Drive(cfg.kp, cfg.kv, cfg.period, cfg.w_max, list(cfg.initial_positions),
+                           plant=plant(cfg))
         self._clear()
 
         # Reliable with a deep history: a stall delays commands, never drops them.
@@ -167,7 +195,7 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
         self.get_logger().info(
             f'ready ({cfg.mode}): joints {self.joint_names} at rest on '
             f'{list(cfg.initial_positions)} rad, Kp={cfg.kp} Kv={cfg.kv} '
-            f'w_max={cfg.w_max} rad/s T={cfg.period} s')
+            f'w_max={cfg.w_max} rad/s T={cfg.period} s{_plant_text(cfg)}')
 
     def _clear(self) -> None:
         """Drive at rest on initial_positions' command, counters and stream state cleared."""
@@ -227,7 +255,7 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
                               f'command_timeout after the last command')
                     return SetParametersResult(successful=False, reason=reason)
                 # At rest: the new loop continues from the current state (no jump).
-                self.drive.reconfigure(cfg.kp, cfg.kv, cfg.period, cfg.w_max)
+                self.drive.reconfigure(cfg.kp, cfg.kv, cfg.period, cfg.w_max, plant(cfg))
             old_period, self.cfg = self.cfg.period, cfg
         if cfg.period != old_period:
             self._drive_clock.stop()
@@ -317,9 +345,9 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
 
     def _broadcast(self, stamp_ns: int) -> None:
         """Publish the current state without stepping (a parked drive)."""
-        now = self.drive.state
-        state = JointState(name=self.joint_names, position=now.position.tolist(),
-                           velocity=now.velocity.tolist())
+        state = JointState(name=self.joint_names,
+                           position=self.drive.measured_position.tolist(),
+                           velocity=self.drive.state.velocity.tolist())
         state.header.stamp = stamp_from_ns(stamp_ns)
         self.state_pub.publish(state)
 
