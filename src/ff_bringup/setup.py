@@ -27,6 +27,7 @@ setup(
             'report = ff_bringup.report:main',
             'table1 = ff_bringup.table1:main',
             'recover = ff_bringup.recover:main',
+            'identify = ff_bringup.identify:main',
         ],
     },
 )

@@ -1,0 +1,209 @@
+"""Identify the servo gains Kv and Kp per joint from a recorded run.
+
+``ros2 run ff_bringup identify BAG [--joints J ...] [--write-params FILE]``
+reads a pipeline bag (:func:`ff_bringup.run_data.load_run`: the commands u,
+the drive's answers y, y' on ``joint_states`` and w on ``control_input``),
+runs :func:`ff_compensator.identification.identify_gains` per joint and
+prints a table: joint, Kv and Kp with their 95 % confidence half-widths, the
+RMS output error of the identified model [rad] and the samples used.
+
+With ``--write-params FILE`` it writes a ROS 2 parameters file for the
+compensator. The compensator takes ONE kv and ONE kp for all joints today,
+so the file sets the means over the identified joints and lists the per-joint
+values in a comment.
+
+The estimator follows what the bag holds: with w and y' recorded (every run
+of this pipeline) Kp comes from ``w = Kp (u - y)`` on unsaturated samples and
+Kv from the velocity loop; ``--positions-only`` uses u and y alone (ARX start,
+output-error refinement), as for a cell that records no control input.
+
+No rclpy. Errors (a missing or unreadable bag, a joint without motion, bad
+options) print one ``error:`` line on stderr and exit with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ff_compensator.identification import GainEstimate, identify_gains
+
+from .bag import BagError
+from .cli import command_line, strip_ros_args
+from .run_data import RunData, Stream, load_run
+
+__all__ = ['Recorded', 'recorded_signals', 'format_table', 'params_yaml', 'main']
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class Recorded:
+    """The aligned signals of a run: u, y [rad] (N, J); y', w [rad/s] (N, J) or None."""
+
+    commands: Array
+    positions: Array
+    velocities: Array | None
+    control_input: Array | None
+
+
+def _on_commands(run: RunData, stream: Stream, column: str) -> Array:
+    """``stream``'s ``column`` on the command grid (NaN where no message answers)."""
+    cmd = run.commands.stamps
+    out = np.full(run.commands.position.shape, np.nan)
+    if stream.count == 0 or cmd.size == 0:
+        return out
+    k = np.clip(np.searchsorted(cmd, stream.stamps), 0, cmd.size - 1)
+    exact = cmd[k] == stream.stamps
+    if not exact.any():   # a drive on its own clock: the nearest slot t0 + k T
+        k = np.rint((stream.stamps - cmd[0]) / (run.period * 1e9)).astype(np.int64)
+        exact = (k >= 0) & (k < cmd.size)
+    values: Array = getattr(stream, column)
+    out[k[exact]] = values[exact]
+    return out
+
+
+def _longest_run(ok: NDArray[np.bool_]) -> slice:
+    """The longest contiguous run of True in ``ok``."""
+    best, start, length = slice(0, 0), 0, 0
+    for i, flag in enumerate(np.append(ok, False)):
+        if flag:
+            length += 1
+            continue
+        if length > best.stop - best.start:
+            best = slice(start, start + length)
+        start, length = i + 1, 0
+    return best
+
+
+def recorded_signals(run: RunData, joints: Sequence[int], *,
+                     positions_only: bool = False) -> Recorded:
+    """u, y, y' and w of the selected joints, on the longest gap-free run of samples.
+
+    Raises
+    ------
+    BagError
+        The bag holds no commands or no joint states.
+    """
+    if run.commands.count == 0 or run.states.count == 0:
+        raise BagError(f'bag {run.path} has {run.commands.count} commands and '
+                       f'{run.states.count} joint states: nothing to identify')
+    cols = list(joints)
+    y = _on_commands(run, run.states, 'position')[:, cols]
+    v = _on_commands(run, run.states, 'velocity')[:, cols]
+    w = _on_commands(run, run.inputs, 'velocity')[:, cols]
+    use_w = not positions_only and run.inputs.count > 0
+    ok = np.asarray(np.isfinite(y).all(axis=1), dtype=np.bool_)
+    if use_w:
+        ok &= np.asarray(np.isfinite(w).all(axis=1), dtype=np.bool_)
+    span = _longest_run(ok)
+    v_span = v[span]
+    use_v = not positions_only and v_span.size > 0 and bool(np.isfinite(v_span).all())
+    return Recorded(run.commands.position[span][:, cols], y[span],
+                    v_span if use_v else None, w[span] if use_w else None)
+
+
+def _half_width(ci: Array) -> Array:
+    out: Array = 0.5 * (ci[:, 1] - ci[:, 0])
+    return out
+
+
+def format_table(bag: str, names: Sequence[str], est: GainEstimate, period: float) -> str:
+    """The printed table: joint, Kv +- CI, Kp +- CI, residual [rad], samples."""
+    kv_ci, kp_ci = _half_width(est.kv_ci), _half_width(est.kp_ci)
+    limit = 'none' if est.w_max is None else f'{est.w_max:g} rad/s'
+    lines = [f'servo gains identified from {bag}',
+             (f'method {est.method}, T = {period * 1e3:g} ms, w_max {limit}, '
+              f'+- = 95 % confidence half-width'),
+             (f'{"joint":<12}{"Kv [1/s]":>11}{"":12}{"Kp [1/s]":>11}{"":12}'
+              f'{"residual [rad]":>15}{"samples":>9}')]
+    for j, name in enumerate(names):
+        lines.append(f'{name:<12}{est.kv[j]:>11.4f} +- {kv_ci[j]:<8.2g}'
+                     f'{est.kp[j]:>11.4f} +- {kp_ci[j]:<8.2g}'
+                     f'{est.residual[j]:>15.3e}{int(est.samples[j]):>9d}')
+    lines.append(f'{"mean":<12}{float(np.mean(est.kv)):>11.4f}{"":12}'
+                 f'{float(np.mean(est.kp)):>11.4f}')
+    return '\n'.join(lines)
+
+
+def params_yaml(bag: str, names: Sequence[str], est: GainEstimate) -> str:
+    """ROS 2 parameters file for ff_compensator: the mean kv and kp over the joints."""
+    per_joint = '\n'.join(f'#   {name}: kv = {float(est.kv[j])!r}, kp = {float(est.kp[j])!r}'
+                          for j, name in enumerate(names))
+    return (f'# Servo gains identified from {bag} by `ros2 run ff_bringup identify`\n'
+            f'# (method {est.method}). ff_compensator takes one kv and one kp for all\n'
+            f'# joints: these are the means over the joints. Per joint:\n'
+            f'{per_joint}\n'
+            f'ff_compensator:\n'
+            f'  ros__parameters:\n'
+            f'    kv: {float(np.mean(est.kv))!r}\n'
+            f'    kp: {float(np.mean(est.kp))!r}\n')
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog='ros2 run ff_bringup identify',
+        description='Identify the servo gains Kv and Kp [1/s] of each joint from a recorded '
+                    'run (least squares on the sampled servo model of DESIGN.md 2) and print '
+                    'them with 95 % confidence intervals, the RMS output error and the '
+                    'samples used. Exits 2 on any error (missing bag, joint without motion).')
+    p.add_argument('bag', metavar='BAG', help='bag directory (metadata.yaml + .mcap)')
+    p.add_argument('--joints', nargs='+', default=None, metavar='J',
+                   help='joints to identify, by name (default: every joint of the bag)')
+    p.add_argument('--write-params', type=Path, default=None, metavar='FILE',
+                   help='write a ROS 2 parameters YAML for ff_compensator. The compensator '
+                        'takes ONE kv and ONE kp today: the file sets the means over the '
+                        'identified joints and lists the per-joint values in a comment')
+    p.add_argument('--positions-only', action='store_true',
+                   help='ignore the recorded control input and velocities: identify from '
+                        'the commands and positions alone')
+    p.add_argument('--w-max', type=float, default=None, metavar='W',
+                   help='control-input limit [rad/s] whose samples are excluded from the '
+                        'linear fits (default: the recorded servo_sim w_max, or a plateau '
+                        'of the recorded w)')
+    return p
+
+
+def _identify(args: argparse.Namespace) -> tuple[list[str], GainEstimate, float]:
+    run = load_run(args.bag)
+    names = list(run.joint_names)
+    wanted = list(args.joints) if args.joints else names
+    unknown = [j for j in wanted if j not in names]
+    if unknown:
+        raise ValueError(f'--joints: {unknown} not in the bag (joints {names})')
+    cols = [names.index(j) for j in wanted]
+    sig = recorded_signals(run, cols, positions_only=args.positions_only)
+    w_max = args.w_max if args.w_max is not None else run.parameter('servo_sim', 'w_max')
+    est = identify_gains(sig.commands, sig.positions, run.period,
+                         control_input=sig.control_input, velocities=sig.velocities,
+                         w_max=None if w_max is None else float(w_max), joint_names=wanted)
+    return wanted, est, run.period
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run ff_bringup identify``; 0 on success, 2 on any error."""
+    args = _parser().parse_args(strip_ros_args(command_line(argv)))
+    try:
+        names, est, period = _identify(args)
+        if args.write_params is not None:
+            args.write_params.write_text(params_yaml(args.bag, names, est), encoding='utf-8')
+    except (BagError, ValueError) as exc:   # IdentificationError is a ValueError
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f'error: cannot write {args.write_params}: {exc}', file=sys.stderr)
+        return 2
+    print(format_table(args.bag, names, est, period))
+    if args.write_params is not None:
+        print(f'wrote {args.write_params} (kv, kp: means over the joints)')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
