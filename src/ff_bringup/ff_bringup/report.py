@@ -46,8 +46,9 @@ from ff_compensator.compensator import simulated_peak
 from ff_compensator.config import CompensatorConfig
 from ff_compensator.evaluation import cartesian_error
 from ff_compensator.pole_selection import (InfeasibleTrajectoryError, decay_horizon,
-                                           peak_control_input)
+                                           peak_control_input, restrictive_joint)
 from ff_compensator.prepare import Prepared, prepare
+from ff_common.servo_model import check_gains, uniform_gain
 from ff_common.taught import TaughtData, max_differential_input
 
 from .bag import BagError
@@ -363,8 +364,26 @@ def format_text(run: RunData, metrics: RunMetrics, numbers: dict[str, Any],
 # ---------------------------------------------------------------------------
 # figures
 
+def _fig8_gain(run: RunData, cfg: CompensatorConfig,
+              joint: int | None = None) -> tuple[float, int | None]:
+    """(Kv, joint) of Fig. 8: one Kv -> (Kv, None); per-joint Kv -> that joint's.
+
+    ``joint`` None with per-joint Kv: the most restrictive joint (eq. 19) at the
+    slowest default pole.
+    """
+    common = uniform_gain('kv', cfg.kv) if isinstance(cfg.kv, tuple) else cfg.kv
+    if common is not None:
+        return float(common), None
+    kv = check_gains('kv', cfg.kv, run.taught.shape[1])
+    if joint is None:
+        joint = restrictive_joint(run.taught, -0.5 * float(np.min(kv)), kv, cfg.period,
+                                  cfg.p).joint
+    return float(kv[joint]), joint
+
+
 def fig8_curves(run: RunData, cfg: CompensatorConfig, *, mu_run: float | None = None,
-                points: int = _GRID_POINTS) -> dict[str, NDArray[np.float64]]:
+                points: int = _GRID_POINTS, joint: int | None = None
+                ) -> dict[str, NDArray[np.float64]]:
     """The curves of Fig. 8 on a mu grid.
 
     Parameters
@@ -377,6 +396,11 @@ def fig8_curves(run: RunData, cfg: CompensatorConfig, *, mu_run: float | None = 
     points : int
         Grid points over the paper's range [-3Kv/2, -Kv/2] (more, in
         proportion, when widened).
+    joint : int, optional
+        Per-joint gains only: the joint whose Kv, dr_m and eta give the range
+        and the predicted curve (default: the most restrictive joint at the
+        slowest pole, :func:`~ff_compensator.pole_selection.restrictive_joint`).
+        With one Kv, dr_m over every joint, as in the paper.
 
     Returns
     -------
@@ -385,7 +409,8 @@ def fig8_curves(run: RunData, cfg: CompensatorConfig, *, mu_run: float | None = 
         eq. 21) and ``simulated`` (max over joints of the unsaturated
         simulated peak, recorded discretization) [rad/s].
     """
-    lo, hi = -1.5 * cfg.kv, -0.5 * cfg.kv
+    kv, joint = _fig8_gain(run, cfg, joint)
+    lo, hi = -1.5 * kv, -0.5 * kv
     n = points
     if mu_run is not None and not lo <= mu_run <= hi:
         span = hi - lo
@@ -394,9 +419,9 @@ def fig8_curves(run: RunData, cfg: CompensatorConfig, *, mu_run: float | None = 
     mu = np.linspace(lo, hi, n)
     if mu_run is not None and not np.any(mu == mu_run):
         mu = np.sort(np.append(mu, mu_run))
-    dr = max_differential_input(run.taught)
-    eta = decay_horizon(cfg.kv, cfg.period, cfg.p)
-    predicted = np.asarray(peak_control_input(mu, dr.value, cfg.kv, cfg.period, eta))
+    dr = max_differential_input(run.taught if joint is None else run.taught[:, joint:joint + 1])
+    eta = decay_horizon(kv, cfg.period, cfg.p)
+    predicted = np.asarray(peak_control_input(mu, dr.value, kv, cfg.period, eta))
     simulated = np.array([np.max(simulated_peak(run.taught, m, cfg.kv, cfg.kp, cfg.period,
                                                 discretization=cfg.discretization))
                           for m in mu])
@@ -425,7 +450,8 @@ def plot_fig8(run: RunData, numbers: dict[str, Any], path: Path, *, command: str
 
     cfg, _ = recorded_config(run)
     mu_run = numbers['mu']
-    curves = fig8_curves(run, cfg, mu_run=mu_run)
+    kv, fig_joint = _fig8_gain(run, cfg, numbers['dr_m_joint_index'])
+    curves = fig8_curves(run, cfg, mu_run=mu_run, joint=fig_joint)
     mu, pred, sim = curves['mu'], curves['predicted'], curves['simulated']
     w_max = numbers['w_max']
     fig = Figure(figsize=(7.0, 4.6), dpi=120)
@@ -438,7 +464,7 @@ def plot_fig8(run: RunData, numbers: dict[str, Any], path: Path, *, command: str
     ax.axhline(w_max, color='C3', lw=1.0, label=f'w_m = {w_max:g} rad/s')
     mu_m = numbers['mu_m']
     if mu_m is not None:
-        p_m = float(peak_control_input(mu_m, numbers['dr_m'], cfg.kv, cfg.period,
+        p_m = float(peak_control_input(mu_m, numbers['dr_m'], kv, cfg.period,
                                        numbers['eta']))
         ax.axvline(mu_m, color='C2', lw=0.8, ls=':')
         ax.plot([mu_m], [p_m], 'o', color='C2', label=f'mu_m = {mu_m:.2f} 1/s (eq. 22)')
@@ -451,7 +477,8 @@ def plot_fig8(run: RunData, numbers: dict[str, Any], path: Path, *, command: str
     ax.set_xlabel('compensator pole mu [1/s]')
     ax.set_ylabel('peak control input |w| [rad/s]')
     sel = 'uncompensated run' if mu_run is None else f'run mu = {mu_run:.2f} 1/s'
-    ax.set_title(f'Fig. 8: peak control input against pole ({sel}; Kv = {cfg.kv:g} 1/s, '
+    of = '' if fig_joint is None else f' of {run.joint_names[fig_joint]}'
+    ax.set_title(f'Fig. 8: peak control input against pole ({sel}; Kv{of} = {kv:g} 1/s, '
                  f'T = {cfg.period * 1e3:g} ms)', fontsize=9)
     ax.grid(True, lw=0.3)
     ax.legend(fontsize=7, loc='upper right')

@@ -7,13 +7,16 @@ field, its description and read-only flag from a spec dict, so the declaration
 block, the dataclass and the README table cannot drift apart.
 
 Floating-point parameters accept integers too (``-p kv:=150`` is what people
-type); they are converted to float when read. A value of the wrong kind
+type); they are converted to float when read. A list given for a float
+parameter (``-p kv:=[150.0,120.0,150.0]``, a per-joint value) is read as a
+tuple of floats. A value of the wrong kind
 (e.g. a string for a gain) is left to the config's validator, whose message
 names the field and the value.
 """
 
 from __future__ import annotations
 
+import array
 import dataclasses
 import signal
 import threading
@@ -81,6 +84,9 @@ def _coerce(default: Any, value: Any) -> Any:
         return items
     if isinstance(default, float) and _is_int(value):
         return float(value)
+    if isinstance(default, float) and isinstance(value, (list, tuple, array.array)):
+        # "kv:=[150.0, 120.0, 150.0]" (or "[150, 120, 150]"): one value per joint
+        return tuple(float(v) if _is_int(v) else v for v in value)
     return value
 
 

@@ -26,13 +26,19 @@ and the same step kernel (:func:`step_kernel`), so a lockstep run of the
 simulator reproduces :func:`simulate` bit for bit. This module lives in
 ``ff_common`` so that the compensator needs no simulator package.
 
+Gains: one value for every joint, or one per joint (:func:`gain_groups`); with
+equal gains the single-gain path runs unchanged, so the results are the same bit
+for bit.
+
 Units: positions rad, velocities and control input rad/s, gains 1/s, period s.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypeAlias
 
 import numpy as np
 import numpy.typing as npt
@@ -49,6 +55,11 @@ from ff_common.validation import (
 __all__ = [
     'SATURATION_RTOL',
     'DriveDiscretization',
+    'JointDiscretization',
+    'Gains',
+    'check_gains',
+    'uniform_gain',
+    'gain_groups',
     'ClosedLoopTF',
     'discretize_drive',
     'closed_loop_tf',
@@ -62,6 +73,9 @@ __all__ = [
 #: so that samples clipped to exactly w_max, or landing on it within rounding,
 #: are counted by both.
 SATURATION_RTOL = 1e-9
+
+#: A servo gain [1/s]: one value for every joint, or one per joint.
+Gains: TypeAlias = float | Sequence[float] | NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -132,6 +146,127 @@ def discretize_drive(kv: float, period: float) -> DriveDiscretization:
     )
 
 
+def check_gains(name: str, value: Gains, joints: int | None = None) -> NDArray[np.float64]:
+    """Return a servo gain as a (J,) array of finite numbers > 0 (one value: every joint).
+
+    Parameters
+    ----------
+    name : str
+        Parameter name for the error message (``'kv'``, ``'kp'``).
+    value : float or sequence of float
+        One value for every joint, or one per joint.
+    joints : int, optional
+        The trajectory's joint count J: a scalar (or a single value) is
+        repeated J times, a sequence must have exactly J values.
+
+    Raises
+    ------
+    ValueError
+        A value is not a finite number > 0, or the count is neither 1 nor J
+        (naming the parameter, its length and the joint count).
+
+    Examples
+    --------
+    >>> check_gains('kv', 150.0, 3).tolist()
+    [150.0, 150.0, 150.0]
+    >>> check_gains('kv', (150.0, 120.0), 3)
+    Traceback (most recent call last):
+    ...
+    ValueError: kv has 2 values but the trajectory has 3 joints: give one value or one per joint
+    """
+    if np.ndim(value) == 0:
+        arr = np.array([check_positive(name, value)])
+    else:
+        arr = np.asarray(value, dtype=float).ravel() if _numeric(value) else np.array([])
+        if arr.size < 1 or not np.all(np.isfinite(arr) & (arr > 0.0)):
+            message = (f'{name} must be one finite number > 0 or one per joint, '
+                       f'got {_listed(value)!r}')
+            raise ValueError(message)
+    if joints is not None and arr.size == 1:
+        return np.full(joints, float(arr[0]))
+    if joints is not None and arr.size != joints:
+        message = (f'{name} has {arr.size} values but the trajectory has {joints} joints: '
+                   f'give one value or one per joint')
+        raise ValueError(message)
+    return arr
+
+
+def _numeric(value: object) -> bool:
+    try:
+        arr = np.asarray(value)
+    except (TypeError, ValueError):
+        return False
+    return arr.ndim == 1 and arr.dtype.kind in 'iuf'
+
+
+def _listed(value: object) -> object:
+    return list(value) if isinstance(value, (tuple, list)) else value
+
+
+def uniform_gain(name: str, value: Gains) -> float | None:
+    """The common value of a gain given once or per joint, or None if the joints differ.
+
+    Validates like :func:`check_gains` (without a joint count). The callers
+    run their single-gain path on the returned float, so equal gains given
+    per joint give the same numbers, bit for bit, as one gain.
+
+    Examples
+    --------
+    >>> uniform_gain('kv', (150.0, 150.0)), uniform_gain('kv', [150.0, 100.0])
+    (150.0, None)
+    """
+    arr = check_gains(name, value)
+    return float(arr[0]) if bool(np.all(arr == arr[0])) else None
+
+
+def gain_groups(kp: Gains, kv: Gains, joints: int
+                ) -> list[tuple[float, float, NDArray[np.intp] | None]]:
+    """The joints grouped by equal (Kp, Kv), in order of first appearance.
+
+    Returns
+    -------
+    list of (kp, kv, columns)
+        ``columns`` is None for a single group covering every joint (the
+        single-gain path, run on the whole array), else the column indices.
+
+    Examples
+    --------
+    >>> [(kp, kv, None if c is None else c.tolist())
+    ...  for kp, kv, c in gain_groups(37.5, (150.0, 100.0, 150.0), 3)]
+    [(37.5, 150.0, [0, 2]), (37.5, 100.0, [1])]
+    """
+    kp_arr = check_gains('kp', kp, joints)
+    kv_arr = check_gains('kv', kv, joints)
+    pairs = list(zip(kp_arr.tolist(), kv_arr.tolist(), strict=True))
+    unique = list(dict.fromkeys(pairs))
+    if len(unique) == 1:
+        return [(unique[0][0], unique[0][1], None)]
+    return [(gp, gv, np.array([j for j, pair in enumerate(pairs) if pair == (gp, gv)],
+                              dtype=np.intp))
+            for gp, gv in unique]
+
+
+@dataclass(frozen=True, eq=False)
+class JointDiscretization:
+    """:class:`DriveDiscretization` with one entry per joint (arrays of shape (J,)).
+
+    For :func:`step_kernel` with per-joint gains: the same formulas, broadcast
+    across joints, so each column equals the single-gain result bit for bit.
+    """
+
+    a12: NDArray[np.float64]
+    a22: NDArray[np.float64]
+    b1: NDArray[np.float64]
+    b2: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, kv: NDArray[np.float64], period: float) -> JointDiscretization:
+        """Stack :func:`discretize_drive` of every joint's Kv."""
+        ds = [discretize_drive(float(k), period) for k in kv]
+        return cls(a12=np.array([d.a12 for d in ds]), a22=np.array([d.a22 for d in ds]),
+                   b1=np.array([d.b1 for d in ds]), b2=np.array([d.b2 for d in ds]))
+
+
 @dataclass(frozen=True, eq=False)
 class ClosedLoopTF:
     """Unsaturated sampled closed loop, command u -> (y, y', w), in z^-1.
@@ -175,7 +310,8 @@ def closed_loop_tf(kp: float, kv: float, period: float) -> ClosedLoopTF:
 
 
 def step_kernel(y: NDArray[np.float64], v: NDArray[np.float64], u: NDArray[np.float64],
-                kp: float, w_max: float | None, d: DriveDiscretization
+                kp: float | NDArray[np.float64], w_max: float | None,
+                d: DriveDiscretization | JointDiscretization
                 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
                            NDArray[np.bool_]]:
     """One period of the drive for all joints: the single shared implementation.
@@ -188,12 +324,13 @@ def step_kernel(y: NDArray[np.float64], v: NDArray[np.float64], u: NDArray[np.fl
         Position y(nT) [rad] and velocity y'(nT) [rad/s].
     u : ndarray, shape (J,)
         Command u[n] [rad].
-    kp : float
-        Position gain [1/s].
+    kp : float or ndarray, shape (J,)
+        Position gain [1/s], one or one per joint.
     w_max : float or None
         Control-input limit [rad/s]; None: no saturation.
-    d : DriveDiscretization
-        From :func:`discretize_drive`.
+    d : DriveDiscretization or JointDiscretization
+        From :func:`discretize_drive` (or :meth:`JointDiscretization.of`
+        for per-joint Kv).
 
     Returns
     -------
@@ -215,8 +352,9 @@ def step_kernel(y: NDArray[np.float64], v: NDArray[np.float64], u: NDArray[np.fl
     return y_next, v_next, w, saturated
 
 
-def _simulate_sequential(u: NDArray[np.float64], kp: float, w_max: float | None,
-                         d: DriveDiscretization, y0: NDArray[np.float64],
+def _simulate_sequential(u: NDArray[np.float64], kp: float | NDArray[np.float64],
+                         w_max: float | None, d: DriveDiscretization | JointDiscretization,
+                         y0: NDArray[np.float64],
                          v0: NDArray[np.float64]
                          ) -> tuple[NDArray[np.float64], NDArray[np.float64],
                                     NDArray[np.float64], NDArray[np.bool_]]:
@@ -233,7 +371,7 @@ def _simulate_sequential(u: NDArray[np.float64], kp: float, w_max: float | None,
     return y, v, w, sat
 
 
-def simulate(commands: npt.ArrayLike, kp: float, kv: float, period: float,
+def simulate(commands: npt.ArrayLike, kp: Gains, kv: Gains, period: float,
              w_max: float | None = None, *, initial_position: npt.ArrayLike | None = None,
              check_finite: bool = True
              ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -243,9 +381,9 @@ def simulate(commands: npt.ArrayLike, kp: float, kv: float, period: float,
     ----------
     commands : array_like, shape (N, J)
         Commanded positions u[n] [rad], one row per period, N >= 2.
-    kp, kv : float
-        Position and velocity gains [1/s], > 0 (DESIGN.md defaults
-        Kv = 150, Kp = Kv/4 = 37.5).
+    kp, kv : float or sequence of float, shape (J,)
+        Position and velocity gains [1/s], > 0: one value for every joint or
+        one per joint (DESIGN.md defaults Kv = 150, Kp = Kv/4 = 37.5).
     period : float
         Sampling period T [s], > 0 (default scenario 0.002).
     w_max : float or None, optional
@@ -270,7 +408,11 @@ def simulate(commands: npt.ArrayLike, kp: float, kv: float, period: float,
     unsaturated loop is linear and is evaluated with whole-array filters
     (:func:`closed_loop_tf`, deviation variables); it equals the sequential
     step to rounding (tested to 1e-12).  With saturation the recursion is
-    sequential in time and vectorized across joints.
+    sequential in time and vectorized across joints.  Per-joint gains: the
+    filters run per group of joints with equal gains (:func:`gain_groups`),
+    the saturating recursion broadcasts per-joint discretizations
+    (:class:`JointDiscretization`); either way each column equals a
+    single-joint simulation with its own gains.
 
     Examples
     --------
@@ -280,11 +422,30 @@ def simulate(commands: npt.ArrayLike, kp: float, kv: float, period: float,
     0.0375
     """
     u = check_trajectory('commands', commands, check_finite=check_finite)
-    kp = check_positive('kp', kp)
-    d = discretize_drive(kv, period)
+    groups = gain_groups(kp, kv, u.shape[1])
+    period = check_positive('period', period)
     w_max = check_optional_positive('w_max', w_max)
     y0 = (u[0].copy() if initial_position is None
           else check_vector('initial_position', initial_position, u.shape[1]))
+    if len(groups) == 1:
+        return _simulate_single(u, groups[0][0], groups[0][1], period, w_max, y0)
+    if w_max is None:
+        y, y_dot, w = np.empty_like(u), np.empty_like(u), np.empty_like(u)
+        for gp, gv, cols in groups:
+            y[:, cols], y_dot[:, cols], w[:, cols] = _simulate_single(
+                u[:, cols], gp, gv, period, None, y0[cols])
+        return y, y_dot, w
+    kp_arr = check_gains('kp', kp, u.shape[1])
+    d = JointDiscretization.of(check_gains('kv', kv, u.shape[1]), period)
+    y, y_dot, w, _ = _simulate_sequential(u, kp_arr, w_max, d, y0, np.zeros_like(y0))
+    return y, y_dot, w
+
+
+def _simulate_single(u: NDArray[np.float64], kp: float, kv: float, period: float,
+                     w_max: float | None, y0: NDArray[np.float64]
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`simulate` with one Kp, Kv for every column (validated arguments)."""
+    d = discretize_drive(kv, period)
     if w_max is None:
         tf = closed_loop_tf(kp, kv, period)
         du = u - y0

@@ -21,6 +21,11 @@ Discretizations (DESIGN.md section 2):
 The compensator starts at rest on r[0]: it filters the deviation r - r[0]
 from zero state and adds r[0] back, so u[n] = r[0] until r moves.
 
+Per-joint gains (docs/models.md, "Per-joint gains"): :func:`compensate` and
+:func:`simulated_peak` take Kv, Kp as one value or one per joint; mu is
+common. Each group of joints with equal gains is filtered with its own F_j;
+with equal gains the single-gain path runs unchanged (same numbers, bit for bit).
+
 Units: rad, s, 1/s.
 """
 
@@ -34,7 +39,7 @@ import numpy.typing as npt
 from numpy.typing import NDArray
 from scipy import signal
 
-from ff_common.servo_model import closed_loop_tf
+from ff_common.servo_model import Gains, closed_loop_tf, gain_groups
 from ff_common.validation import check_negative, check_positive, check_trajectory, check_vector
 
 __all__ = [
@@ -126,7 +131,7 @@ def compensator_tf(mu: float, kv: float, kp: float, period: float, *,
     return b, a
 
 
-def compensate(taught: npt.ArrayLike, mu: float, kv: float, kp: float, period: float, *,
+def compensate(taught: npt.ArrayLike, mu: float, kv: Gains, kp: Gains, period: float, *,
                discretization: Discretization = 'zoh',
                check_finite: bool = True) -> NDArray[np.float64]:
     """Modified taught data u = F r for a whole trajectory (offline).
@@ -137,8 +142,9 @@ def compensate(taught: npt.ArrayLike, mu: float, kv: float, kp: float, period: f
         Taught data r[n] [rad], N >= 2 samples at ``period``.
     mu : float
         Common compensator double pole [1/s], < 0 (one mu for all joints).
-    kv, kp : float
-        Servo gains [1/s], > 0.
+    kv, kp : float or sequence of float, shape (J,)
+        Servo gains [1/s], > 0: one value for every joint or one per joint
+        (column j is then filtered by F_j with Kv_j, Kp_j).
     period : float
         Sampling period T [s], > 0.
     discretization : {'zoh', 'tustin'}, optional
@@ -165,6 +171,18 @@ def compensate(taught: npt.ArrayLike, mu: float, kv: float, kp: float, period: f
     0.00484
     """
     r = check_trajectory('taught', taught, check_finite=check_finite)
+    groups = gain_groups(kp, kv, r.shape[1])
+    if len(groups) == 1:
+        return _compensate_single(r, mu, groups[0][1], groups[0][0], period, discretization)
+    out = np.empty_like(r)
+    for gp, gv, cols in groups:
+        out[:, cols] = _compensate_single(r[:, cols], mu, gv, gp, period, discretization)
+    return out
+
+
+def _compensate_single(r: NDArray[np.float64], mu: float, kv: float, kp: float, period: float,
+                       discretization: Discretization) -> NDArray[np.float64]:
+    """:func:`compensate` with one Kv, Kp for every column (validated r)."""
     b, a = compensator_tf(mu, kv, kp, period, discretization=discretization)
     r0 = r[0]
     out = np.empty_like(r)
@@ -194,7 +212,7 @@ def exact_check_sos(mu: float, kv: float, kp: float, period: float, *,
     return np.vstack([np.concatenate([b, a]), np.concatenate([loop.num_w, loop.den])])
 
 
-def simulated_peak(taught: npt.ArrayLike, mu: float, kv: float, kp: float, period: float, *,
+def simulated_peak(taught: npt.ArrayLike, mu: float, kv: Gains, kp: Gains, period: float, *,
                    discretization: Discretization = 'zoh',
                    initial_position: npt.ArrayLike | None = None,
                    check_finite: bool = True) -> NDArray[np.float64]:
@@ -212,8 +230,9 @@ def simulated_peak(taught: npt.ArrayLike, mu: float, kv: float, kp: float, perio
         Taught data [rad].
     mu : float
         Compensator double pole [1/s], < 0.
-    kv, kp : float
-        Servo gains [1/s], > 0.
+    kv, kp : float or sequence of float, shape (J,)
+        Servo gains [1/s], > 0: one value for every joint or one per joint
+        (column j runs through F_j and the loop of joint j).
     period : float
         Sampling period [s], > 0.
     discretization : {'zoh', 'tustin'}, optional
@@ -231,10 +250,24 @@ def simulated_peak(taught: npt.ArrayLike, mu: float, kv: float, kp: float, perio
         Peak |w| [rad/s] per joint.
     """
     r = check_trajectory('taught', taught, check_finite=check_finite)
+    offset = (None if initial_position is None
+              else r[0] - check_vector('initial_position', initial_position, r.shape[1]))
+    groups = gain_groups(kp, kv, r.shape[1])
+    if len(groups) == 1:
+        return _peak_single(r, mu, groups[0][1], groups[0][0], period, discretization, offset)
+    peak = np.empty(r.shape[1])
+    for gp, gv, cols in groups:
+        peak[cols] = _peak_single(r[:, cols], mu, gv, gp, period, discretization,
+                                  None if offset is None else offset[cols])
+    return peak
+
+
+def _peak_single(r: NDArray[np.float64], mu: float, kv: float, kp: float, period: float,
+                 discretization: Discretization, offset: NDArray[np.float64] | None
+                 ) -> NDArray[np.float64]:
+    """:func:`simulated_peak` with one Kv, Kp for every column (validated arguments)."""
     sos = exact_check_sos(mu, kv, kp, period, discretization=discretization)
     r0 = r[0]
-    offset = (None if initial_position is None
-              else r0 - check_vector('initial_position', initial_position, r.shape[1]))
     loop = closed_loop_tf(kp, kv, period)
     zi = np.zeros((sos.shape[0], 2, r.shape[1]))
     step_zi = np.zeros(2)

@@ -13,8 +13,11 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any, Literal, get_args
 
+import numpy as np
 from ff_common.deadline import STALL_POLICIES, StallPolicy
+from ff_common.servo_model import check_gains
 from ff_common.validation import check_positive
+from numpy.typing import NDArray
 
 from .compensator import Discretization
 from .optimal import OBJECTIVES, Objective
@@ -36,10 +39,16 @@ class CompensatorConfig:
 
     Attributes
     ----------
-    kv : float
-        Velocity-loop gain K^v in 1/s (manufacturer setting; paper: 150).
-    kp : float
-        Position-loop gain K^p in 1/s (default Kv/4: critically damped loop).
+    kv : float or tuple of float
+        Velocity-loop gain K^v in 1/s (manufacturer setting; paper: 150): one
+        value for every joint, or one per joint in the trajectory's joint
+        order (``taught.joint_names``; ``joint_names`` when that is set). The
+        count is checked against the trajectory in
+        :func:`~ff_compensator.prepare.prepare`. mu stays common; the most
+        restrictive joint sets it (docs/models.md, "Per-joint gains").
+    kp : float or tuple of float
+        Position-loop gain K^p in 1/s (default Kv/4: critically damped loop),
+        one value or one per joint, like ``kv``.
     w_max : float
         Control-input limit w_m in rad/s (eq. 6; paper: 0.7).
     period : float
@@ -112,10 +121,16 @@ class CompensatorConfig:
         Relative uncertainty delta in [0, 1) of the plant's Kv and Kp:
         ``selection: optimal`` then holds its bound, and takes its objective,
         in the worst case over the nominal and the corner plants.
+    resolution : float
+        Resolution [rad] of the taught data, >= 0 (0: off): the taught data is
+        quantized to multiples of it (``round(r / resolution) * resolution``,
+        as positions taught in encoder counts, e.g. 2 pi / 2^17 for 17 bits)
+        before the selection and the compensation, so the exact check and
+        ``selection: exact | optimal`` see its effect on |w|.
     """
 
-    kv: float = 150.0
-    kp: float = 37.5
+    kv: float | tuple[float, ...] = 150.0
+    kp: float | tuple[float, ...] = 37.5
     w_max: float = 0.7
     period: float = 0.002
     p: float = 1e-4
@@ -142,15 +157,45 @@ class CompensatorConfig:
     objective: Objective = 'joint_rms'
     w_margin: float = 0.0
     gain_uncertainty: float = 0.0
+    resolution: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ('kv', 'kp'):      # a list (from YAML or a recorded bag): a tuple
+            value = getattr(self, name)
+            if isinstance(value, list):
+                object.__setattr__(self, name, tuple(value))
 
     @property
     def mu_range(self) -> tuple[float, float] | None:
-        """(fastest, slowest) in 1/s, or None for the core's default range."""
+        """(fastest, slowest) in 1/s, or None for the core's default range.
+
+        Per-joint Kv: the defaults are ``-10 max(Kv)`` and ``-0.5 min(Kv)``.
+        """
         if self.mu_fastest == 0.0 and self.mu_slowest == 0.0:
             return None
-        fastest = self.mu_fastest or -10.0 * self.kv
-        slowest = self.mu_slowest or -0.5 * self.kv
+        kv = self.kv if isinstance(self.kv, tuple) else (self.kv,)
+        fastest = self.mu_fastest or -10.0 * max(kv)
+        slowest = self.mu_slowest or -0.5 * min(kv)
         return (fastest, slowest)
+
+    def gains(self, joints: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(Kv, Kp) as (J,) arrays for a trajectory of ``joints`` joints.
+
+        Raises
+        ------
+        ConfigError
+            A per-joint ``kv`` or ``kp`` whose length is neither 1 nor
+            ``joints`` (naming the parameter, its length and the joint count).
+        """
+        try:
+            return check_gains('kv', self.kv, joints), check_gains('kp', self.kp, joints)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+
+    @property
+    def per_joint_gains(self) -> bool:
+        """True if ``kv`` or ``kp`` differ between joints."""
+        return any(isinstance(v, tuple) and len(set(v)) > 1 for v in (self.kv, self.kp))
 
     def with_values(self, **values: Any) -> CompensatorConfig:
         """Return a validated copy with ``values`` replaced."""
@@ -165,6 +210,17 @@ def _positive(name: str, value: Any) -> str | None:
     return None
 
 
+def _gain(name: str, value: Any) -> str | None:
+    """One finite number > 0, or a non-empty tuple of them (one per joint)."""
+    if not isinstance(value, tuple):
+        return _positive(name, value)
+    if value and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                     and math.isfinite(v) and v > 0 for v in value):
+        return None
+    return (f'{name} must be a finite number > 0 (1/s), or one per joint, '
+            f'got {list(value)!r}')
+
+
 def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> str | None:
     if value not in allowed:
         return f'{name} must be one of {", ".join(map(repr, allowed))}, got {value!r}'
@@ -173,7 +229,8 @@ def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> str | None:
 
 def problems(cfg: CompensatorConfig) -> list[str]:
     """Every reason ``cfg`` is invalid, each naming the field and its value."""
-    out = [_positive(name, getattr(cfg, name)) for name in ('kv', 'kp', 'w_max', 'period')]
+    out = [_gain(name, getattr(cfg, name)) for name in ('kv', 'kp')]
+    out += [_positive(name, getattr(cfg, name)) for name in ('w_max', 'period')]
     if not (isinstance(cfg.p, (int, float)) and 0.0 < cfg.p < 1.0):
         out.append(f'p must be in (0, 1), got {cfg.p!r}')
     out.append(_choice('selection', cfg.selection, get_args(Selection)))
@@ -185,7 +242,7 @@ def problems(cfg: CompensatorConfig) -> list[str]:
             out.append(f'{name} must be a finite number < 0 (1/s), or 0.0 for the default, '
                        f'got {value!r}')
     rng = None
-    with contextlib.suppress(TypeError):   # a non-numeric kv, reported above
+    with contextlib.suppress(TypeError, ValueError):   # a bad kv, reported above
         rng = cfg.mu_range
     if rng is not None and not rng[0] < rng[1]:
         out.append(f'mu_fastest must be below mu_slowest, got mu range {rng!r}')
@@ -226,6 +283,10 @@ def _cell_problems(cfg: CompensatorConfig) -> list[str | None]:
                    f'(0 disables a joint), got {list(tol)!r}')
     out.append(_choice('on_stall', cfg.on_stall, STALL_POLICIES))
     out.append(_choice('objective', cfg.objective, OBJECTIVES))
+    res = cfg.resolution
+    if not (isinstance(res, (int, float)) and not isinstance(res, bool) and math.isfinite(res)
+            and res >= 0):
+        out.append(f'resolution must be a finite number >= 0 rad (0 = off), got {res!r}')
     for name in ('w_margin', 'gain_uncertainty'):
         value = getattr(cfg, name)
         if not (isinstance(value, (int, float)) and not isinstance(value, bool)

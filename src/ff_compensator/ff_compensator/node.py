@@ -83,8 +83,9 @@ STOP_HOLD = 50
 
 # name: (description, read_only); defaults and types come from CompensatorConfig.
 _PARAMS: dict[str, tuple[str, bool]] = {
-    'kv': ('velocity-loop gain Kv [1/s] (manufacturer setting)', False),
-    'kp': ('position-loop gain Kp [1/s]', False),
+    'kv': (('velocity-loop gain Kv [1/s] (manufacturer setting): one value, or one per joint '
+            'in the trajectory\'s joint order'), False),
+    'kp': ('position-loop gain Kp [1/s]: one value, or one per joint', False),
     'w_max': ('control-input limit w_m [rad/s]', False),
     'period': ('sample period T [s] of taught data and stream', False),
     'p': ('decay threshold of eq. (21), in (0, 1)', False),
@@ -115,6 +116,8 @@ _PARAMS: dict[str, tuple[str, bool]] = {
     'w_margin': ('fraction of w_max that selection: optimal keeps free, in [0, 1)', False),
     'gain_uncertainty': ('relative uncertainty of the plant gains for selection: optimal',
                          False),
+    'resolution': (('resolution of the taught data [rad]: quantized to multiples of it '
+                    'before the selection; 0.0 = off'), False),
 }
 _DEFAULTS = CompensatorConfig()
 

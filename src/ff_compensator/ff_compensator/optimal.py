@@ -17,6 +17,12 @@ only plant is the nominal one; with ``gain_uncertainty`` delta the plants are
 the nominal and the four corners (1 +- delta) Kv x (1 +- delta) Kp: the
 constraint and the objective hold in the worst case over them.
 
+Per-joint gains (docs/models.md, "Per-joint gains"): Kv, Kp may be one value
+per joint; every plant then has per-joint gains (the corners scale every
+joint's gains by the same factor), u = F_j r_j per joint, and each plant's
+response is filtered per group of joints with equal gains. Equal values run
+the single-gain path (same numbers, bit for bit).
+
 Within the constraint no plant saturates (its peak stays below w_m), so the
 linear, unsaturated simulation is the exact one and each evaluation is two
 whole-array filters per plant.
@@ -41,7 +47,7 @@ from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
-from ff_common.servo_model import closed_loop_tf
+from ff_common.servo_model import Gains, check_gains, closed_loop_tf, gain_groups, uniform_gain
 from ff_common.validation import (check_mu_range, check_nonnegative, check_positive,
                                   check_trajectory)
 from numpy.typing import NDArray
@@ -63,10 +69,10 @@ _BOUNDARY_STEPS = 60
 
 @dataclass(frozen=True)
 class Plant:
-    """Servo gains of one plant the selection must work on."""
+    """Servo gains of one plant the selection must work on (one value, or one per joint)."""
 
-    kv: float
-    kp: float
+    kv: float | tuple[float, ...]
+    kp: float | tuple[float, ...]
     label: str
 
 
@@ -110,8 +116,17 @@ class OptimalSelection:
     note: str = ''
 
 
-def plants(kv: float, kp: float, gain_uncertainty: float = 0.0) -> tuple[Plant, ...]:
+def _scaled(gain: float | tuple[float, ...], factor: float) -> float | tuple[float, ...]:
+    if isinstance(gain, tuple):
+        return tuple(g * factor for g in gain)
+    return gain * factor
+
+
+def plants(kv: float | tuple[float, ...], kp: float | tuple[float, ...],
+           gain_uncertainty: float = 0.0) -> tuple[Plant, ...]:
     """The nominal plant and, for delta > 0, the four corners (1 +- delta) of Kv and Kp.
+
+    Per-joint gains (tuples): a corner scales every joint's gain by the same factor.
 
     Examples
     --------
@@ -129,16 +144,28 @@ def plants(kv: float, kp: float, gain_uncertainty: float = 0.0) -> tuple[Plant, 
             for sp in (-1, 1):
                 label = (f'Kv {"+" if sv > 0 else "-"}{pct}, '
                          f'Kp {"+" if sp > 0 else "-"}{pct}')
-                out.append(Plant(kv * (1 + sv * delta), kp * (1 + sp * delta), label))
+                out.append(Plant(_scaled(kv, 1 + sv * delta), _scaled(kp, 1 + sp * delta),
+                                 label))
     return tuple(out)
 
 
 def _response(u_dev: NDArray[np.float64], plant: Plant, period: float
               ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(y - u[0], w) of the unsaturated plant at rest on u[0], for deviations u - u[0]."""
-    tf = closed_loop_tf(plant.kp, plant.kv, period)
+    groups = gain_groups(plant.kp, plant.kv, u_dev.shape[1])
+    if len(groups) == 1:
+        return _response_single(u_dev, groups[0][0], groups[0][1], period)
+    y_dev, w = np.empty_like(u_dev), np.empty_like(u_dev)
+    for kp, kv, cols in groups:
+        y_dev[:, cols], w[:, cols] = _response_single(u_dev[:, cols], kp, kv, period)
+    return y_dev, w
+
+
+def _response_single(u_dev: NDArray[np.float64], kp: float, kv: float, period: float
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    tf = closed_loop_tf(kp, kv, period)
     y_dev = signal.lfilter(tf.num_y, tf.den, u_dev, axis=0)
-    return y_dev, plant.kp * (u_dev - y_dev)
+    return y_dev, kp * (u_dev - y_dev)
 
 
 def _error(r: NDArray[np.float64], y: NDArray[np.float64], objective: Objective,
@@ -152,7 +179,7 @@ def _error(r: NDArray[np.float64], y: NDArray[np.float64], objective: Objective,
 class _Problem:
     """J(mu) and the worst peak over the plants, with every evaluation kept."""
 
-    def __init__(self, r: NDArray[np.float64], kv: float, kp: float, period: float,
+    def __init__(self, r: NDArray[np.float64], kv: Gains, kp: Gains, period: float,
                  discretization: Discretization, plant_set: tuple[Plant, ...],
                  objective: Objective, fk: Callable[[NDArray[np.float64]],
                                                     NDArray[np.float64]] | None,
@@ -221,7 +248,7 @@ def _check_objective(objective: str, fk: object) -> Objective:
     return objective
 
 
-def select_pole_optimal(taught: npt.ArrayLike, w_max: float, kv: float, kp: float,
+def select_pole_optimal(taught: npt.ArrayLike, w_max: float, kv: Gains, kp: Gains,
                         period: float, *, discretization: Discretization = 'zoh',
                         mu_range: tuple[float, float] | None = None, w_margin: float = 0.0,
                         objective: Objective = 'joint_rms',
@@ -236,14 +263,16 @@ def select_pole_optimal(taught: npt.ArrayLike, w_max: float, kv: float, kp: floa
         Taught data r [rad].
     w_max : float
         Control-input limit w_m [rad/s].
-    kv, kp : float
-        Nominal servo gains [1/s]: the compensator's model.
+    kv, kp : float or sequence of float, shape (J,)
+        Nominal servo gains [1/s]: the compensator's model; one value or one
+        per joint.
     period : float
         Sample period T [s].
     discretization : {'zoh', 'tustin'}, optional
         Of the compensator (default 'zoh').
     mu_range : (float, float), optional
-        (fastest, slowest) [1/s]; default ``(-10 Kv, -Kv/2)``.
+        (fastest, slowest) [1/s]; default ``(-10 Kv, -Kv/2)``
+        (per-joint Kv: ``(-10 max Kv, -min Kv / 2)``).
     w_margin : float, optional
         Fraction of w_max kept free, in [0, 1): the bound is (1 - w_margin) w_max.
     objective : {'joint_rms', 'contour_rms'}, optional
@@ -274,8 +303,8 @@ def select_pole_optimal(taught: npt.ArrayLike, w_max: float, kv: float, kp: floa
         peak at the slowest pole and the bound).
     """
     r = check_trajectory('taught', taught, check_finite=check_finite)
-    w_max, kv, kp = (check_positive(n, v) for n, v in (('w_max', w_max), ('kv', kv),
-                                                         ('kp', kp)))
+    w_max = check_positive('w_max', w_max)
+    kv, kp = (_gain(n, v, r.shape[1]) for n, v in (('kv', kv), ('kp', kp)))
     period, xtol = check_positive('period', period), check_positive('xtol', xtol)
     margin = check_nonnegative('w_margin', w_margin)
     if margin >= 1.0:
@@ -289,6 +318,15 @@ def select_pole_optimal(taught: npt.ArrayLike, w_max: float, kv: float, kp: floa
                        plants(kv, kp, gain_uncertainty), _check_objective(objective, fk), fk,
                        (1.0 - margin) * w_max)
     return _search(problem, lo, hi, xtol, scan)
+
+
+def _gain(name: str, value: Gains, joints: int) -> float | tuple[float, ...]:
+    """One validated float (also for equal per-joint values), else a (J,) tuple."""
+    if np.ndim(value) == 0:
+        return check_positive(name, value)
+    per_joint = check_gains(name, value, joints)
+    common = uniform_gain(name, value)
+    return common if common is not None else tuple(per_joint.tolist())
 
 
 def _search(problem: _Problem, lo: float, hi: float, xtol: float,

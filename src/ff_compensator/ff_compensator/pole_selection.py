@@ -9,7 +9,11 @@ Implements section III of the paper (equation numbers are the paper's):
   (Newton-Raphson from mu0 = -Kv/2 with a forward finite-difference gradient,
   as in section IV-B, safeguarded by a bisection bracket; or plain bisection);
 * beyond the paper, the exact check (DESIGN.md 2): :func:`select_pole_exact`
-  picks the fastest mu whose *simulated* peak |w| stays within w_m.
+  picks the fastest mu whose *simulated* peak |w| stays within w_m;
+* per-joint gains (docs/models.md, "Per-joint gains"): one common mu; eq. (21)
+  and eq. (19) per joint with its own Kv and dr_m; mu_m is the slowest of the
+  per-joint mu_m (the most restrictive joint, :func:`select_pole_for_trajectory`,
+  :func:`restrictive_joint`).
 
 Conventions.  Poles are negative reals [1/s]; "fastest" means most negative.
 ``mu_range = (fastest, slowest)``, default ``(-10 Kv, -Kv/2)`` = (-1500, -75)
@@ -26,7 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from itertools import pairwise
 from typing import Literal
 
@@ -34,6 +38,7 @@ import numpy as np
 import numpy.typing as npt
 from numpy.typing import NDArray
 
+from ff_common.servo_model import Gains, check_gains, uniform_gain
 from ff_common.taught import max_differential_input
 from ff_common.validation import (
     check_mu_range,
@@ -53,6 +58,8 @@ __all__ = [
     'select_pole',
     'select_pole_for_trajectory',
     'select_pole_exact',
+    'JointPeak',
+    'restrictive_joint',
 ]
 
 Method = Literal['newton', 'bisection']
@@ -298,10 +305,22 @@ def peak_control_input(mu: float | npt.ArrayLike, dr: float, kv: float, period: 
 # ---------------------------------------------------------------------------
 # eq. (22)
 
-def default_mu_range(kv: float) -> tuple[float, float]:
-    """Default search range ``(fastest, slowest) = (-10 Kv, -Kv/2)`` [1/s]."""
-    kv = check_positive('kv', kv)
-    return (-10.0 * kv, -0.5 * kv)
+def default_mu_range(kv: Gains) -> tuple[float, float]:
+    """Default search range ``(fastest, slowest) = (-10 Kv, -Kv/2)`` [1/s].
+
+    Per-joint Kv: ``(-10 max(Kv), -min(Kv)/2)``, the fastest and the slowest of
+    the joints' default ranges.
+
+    Examples
+    --------
+    >>> default_mu_range(150.0), default_mu_range((150.0, 100.0))
+    ((-1500.0, -75.0), (-1500.0, -50.0))
+    """
+    if np.ndim(kv) == 0:
+        k = check_positive('kv', kv)
+        return (-10.0 * k, -0.5 * k)
+    arr = check_gains('kv', kv)
+    return (-10.0 * float(np.max(arr)), -0.5 * float(np.min(arr)))
 
 
 def _monotonic_check(pairs: list[tuple[float, float]], rtol: float = 1e-12
@@ -519,7 +538,7 @@ def _select_pole(dr_max: float, w_max: float, kv: float, period: float, p: float
                          monotonic=monotonic, note=note, evaluations=tuple(evaluations))
 
 
-def select_pole_for_trajectory(taught: npt.ArrayLike, w_max: float, kv: float, period: float,
+def select_pole_for_trajectory(taught: npt.ArrayLike, w_max: float, kv: Gains, period: float,
                                p: float = 1e-4, *, method: Method = 'newton',
                                mu_range: tuple[float, float] | None = None,
                                check_finite: bool = True) -> PoleSelection:
@@ -530,6 +549,14 @@ def select_pole_for_trajectory(taught: npt.ArrayLike, w_max: float, kv: float, p
     joints (DESIGN.md 2). ``check_finite``: see
     :func:`ff_common.validation.check_trajectory`.
 
+    Per-joint Kv (a sequence of J values that are not all equal): each joint j
+    gets its own eta_j (eq. 21) and mu_m,j (eq. 22 on eq. 19 with its own
+    dr_m,j and Kv_j, over the common ``mu_range``, default
+    ``(-10 max Kv, -min Kv / 2)``); the common pole is the slowest of them, the
+    most restrictive joint's, and the result is that joint's selection
+    (``dr_joint``, ``dr_sample``, ``dr_max``, ``eta``, ``predicted_peak``),
+    with every joint's mu_m in ``note``. Equal values run the single-gain path.
+
     Examples
     --------
     >>> r = np.zeros((50, 2)); r[10:, 1] = 1.1741e-3   # one step at sample 10
@@ -537,13 +564,100 @@ def select_pole_for_trajectory(taught: npt.ArrayLike, w_max: float, kv: float, p
     >>> round(sel.mu), sel.dr_joint, sel.dr_sample
     (-165, 1, 10)
     """
+    if np.ndim(kv):
+        check_gains('kv', kv, check_trajectory('taught', taught, check_finite=False).shape[1])
+    common = _common_gain('kv', kv)
+    if common is None:
+        return _select_per_joint(taught, w_max, kv, period, p, method=method,
+                                 mu_range=mu_range, check_finite=check_finite)
     di = max_differential_input(taught, check_finite=check_finite)
-    return _select_pole(di.value, w_max, kv, period, p, method=method, mu_range=mu_range,
+    return _select_pole(di.value, w_max, common, period, p, method=method, mu_range=mu_range,
                         mu0=None, dmu=1e-4, xtol=1e-9, maxiter=100,
                         dr_joint=di.joint, dr_sample=di.sample)
 
 
-def select_pole_exact(taught: npt.ArrayLike, w_max: float, kv: float, kp: float,
+def _common_gain(name: str, value: Gains) -> float | None:
+    """The validated gain if it is one value (or equal per-joint values), else None."""
+    if np.ndim(value) == 0:
+        return check_positive(name, value)
+    return uniform_gain(name, value)
+
+
+def _select_per_joint(taught: npt.ArrayLike, w_max: float, kv: Gains, period: float, p: float,
+                      *, method: Method, mu_range: tuple[float, float] | None,
+                      check_finite: bool) -> PoleSelection:
+    """The per-joint paper selection: the slowest of the joints' mu_m (see above)."""
+    r = check_trajectory('taught', taught, check_finite=check_finite)
+    kvs = check_gains('kv', kv, r.shape[1])
+    rng = default_mu_range(kvs) if mu_range is None else check_mu_range('mu_range', mu_range)
+    per_joint = []
+    for j in range(r.shape[1]):
+        di = max_differential_input(r[:, j:j + 1], check_finite=False)
+        per_joint.append(_select_pole(di.value, w_max, float(kvs[j]), period, p, method=method,
+                                      mu_range=rng, mu0=None, dmu=1e-4, xtol=1e-9,
+                                      maxiter=100, dr_joint=j, dr_sample=di.sample))
+    k = max(range(r.shape[1]), key=lambda j: per_joint[j].mu)   # ties: the lowest index
+    listed = ', '.join(f'joint {j} (Kv {kvs[j]:g}) {sel.mu:.6g}'
+                       for j, sel in enumerate(per_joint))
+    note = (f'per-joint gains: mu_m per joint {listed}; joint {k} is the most restrictive '
+            f'and sets mu')
+    chosen = per_joint[k]
+    return replace(chosen, note='; '.join(x for x in (chosen.note, note) if x))
+
+
+@dataclass(frozen=True)
+class JointPeak:
+    """The most restrictive joint at a pole: the largest predicted peak, eq. (19).
+
+    Attributes
+    ----------
+    joint : int
+        Column index.
+    sample : int
+        Sample of that joint's largest differential input.
+    dr : float
+        That joint's dr_m,j [rad].
+    eta : int
+        Its decay horizon, eq. (21) with its Kv.
+    peak : float
+        Eq. (19) at (mu, dr_m,j, Kv_j, eta_j) [rad/s].
+    """
+
+    joint: int
+    sample: int
+    dr: float
+    eta: int
+    peak: float
+
+
+def restrictive_joint(taught: npt.ArrayLike, mu: float, kv: Gains, period: float,
+                      p: float = 1e-4, *, check_finite: bool = True) -> JointPeak:
+    """The joint whose predicted peak (eq. 19, own dr_m,j, Kv_j, eta_j) is largest at ``mu``.
+
+    At the per-joint paper selection's mu this is the joint that sets it (its
+    peak is w_max, the others' at most w_max). With one Kv it is the joint of
+    dr_m (eq. 19 grows with dr), ties to the lowest index.
+
+    Examples
+    --------
+    >>> r = np.zeros((50, 2)); r[10:, 0] = 1.1e-3; r[20:, 1] = 1.15e-3
+    >>> restrictive_joint(r, -165.0, (100.0, 150.0), 0.002).joint
+    0
+    """
+    r = check_trajectory('taught', taught, check_finite=check_finite)
+    kvs = check_gains('kv', kv, r.shape[1])
+    best: JointPeak | None = None
+    for j in range(r.shape[1]):
+        di = max_differential_input(r[:, j:j + 1], check_finite=False)
+        eta = decay_horizon(float(kvs[j]), period, p)
+        peak = float(peak_control_input(mu, di.value, float(kvs[j]), period, eta))
+        if best is None or peak > best.peak:
+            best = JointPeak(joint=j, sample=di.sample, dr=di.value, eta=eta, peak=peak)
+    assert best is not None
+    return best
+
+
+def select_pole_exact(taught: npt.ArrayLike, w_max: float, kv: Gains, kp: Gains,
                       period: float, *, discretization: Discretization = 'zoh',
                       mu_range: tuple[float, float] | None = None, p: float = 1e-4,
                       xtol: float = 1e-6, maxiter: int = 100,
@@ -564,14 +678,16 @@ def select_pole_exact(taught: npt.ArrayLike, w_max: float, kv: float, kp: float,
         Taught data [rad].
     w_max : float
         Control-input limit [rad/s], > 0.
-    kv, kp : float
-        Servo gains [1/s], > 0.
+    kv, kp : float or sequence of float, shape (J,)
+        Servo gains [1/s], > 0: one value or one per joint (each column is
+        simulated with its own gains).
     period : float
         Sampling period [s], > 0.
     discretization : {'zoh', 'tustin'}, optional
         Compensator discretization (default 'zoh').
     mu_range : (float, float), optional
-        (fastest, slowest) [1/s]; default ``(-10 Kv, -Kv/2)``.
+        (fastest, slowest) [1/s]; default ``(-10 Kv, -Kv/2)``
+        (per-joint Kv: ``(-10 max Kv, -min Kv / 2)``).
     p : float, optional
         Decay fraction for eta, used for ``predicted_peak`` (default 1e-4).
     xtol : float, optional
@@ -589,7 +705,9 @@ def select_pole_exact(taught: npt.ArrayLike, w_max: float, kv: float, kp: float,
     PoleSelection
         ``method='exact'``, ``simulated_peak`` per joint at ``mu``,
         ``predicted_peak`` = eq. (19) at ``mu`` for comparison, ``dr_joint``,
-        ``dr_sample`` filled.
+        ``dr_sample`` filled. Per-joint Kv: ``eta``, ``predicted_peak``,
+        ``dr_max``, ``dr_joint``, ``dr_sample`` are the most restrictive
+        joint's at mu (:func:`restrictive_joint`).
 
     Raises
     ------
@@ -598,11 +716,12 @@ def select_pole_exact(taught: npt.ArrayLike, w_max: float, kv: float, kp: float,
     """
     r = check_trajectory('taught', taught, check_finite=check_finite)
     w_max = check_positive('w_max', w_max)
-    kv = check_positive('kv', kv)
-    kp = check_positive('kp', kp)
+    kv_common = _common_gain('kv', kv)
+    check_gains('kv', kv, r.shape[1])
+    check_gains('kp', kp, r.shape[1])
     period = check_positive('period', period)
     check_discretization(discretization)
-    eta = decay_horizon(kv, period, p)
+    eta = decay_horizon(kv_common or float(np.min(check_gains('kv', kv))), period, p)
     lo, hi = default_mu_range(kv) if mu_range is None else check_mu_range('mu_range', mu_range)
     _check_solver_options(1.0, xtol, maxiter)
     di = max_differential_input(r, check_finite=False)
@@ -640,10 +759,14 @@ def select_pole_exact(taught: npt.ArrayLike, w_max: float, kv: float, kp: float,
     note = '; '.join(s for s in (note, mono_note) if s)
     sim = peaks[mu].copy()
     sim.setflags(write=False)
-    return PoleSelection(mu=mu, eta=eta,
-                         predicted_peak=_peak_scalar(mu, di.value, kv, period, eta),
+    if kv_common is not None:
+        jp = JointPeak(joint=di.joint, sample=di.sample, dr=di.value, eta=eta,
+                       peak=_peak_scalar(mu, di.value, kv_common, period, eta))
+    else:
+        jp = restrictive_joint(r, mu, kv, period, p, check_finite=False)
+    return PoleSelection(mu=mu, eta=jp.eta, predicted_peak=jp.peak,
                          iterations=iterations, method='exact', converged=converged,
-                         dr_max=di.value, w_max=w_max, mu_range=(lo, hi),
-                         dr_joint=di.joint, dr_sample=di.sample, simulated_peak=sim,
+                         dr_max=jp.dr, w_max=w_max, mu_range=(lo, hi),
+                         dr_joint=jp.joint, dr_sample=jp.sample, simulated_peak=sim,
                          monotonic=monotonic, note=note, evaluations=tuple(evaluations),
                          discretization=discretization)

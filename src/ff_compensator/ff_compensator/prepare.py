@@ -3,7 +3,12 @@
 This is what the compensator node does when a valid trajectory arrives, as a
 ROS-free function so that tests, the demo and the report share it:
 
-1. dr_m, its joint and sample (eq. 22 input);
+0. the gains' count is checked against the trajectory's joints (``kv``,
+   ``kp``: one value or one per joint), and the taught data is quantized to
+   ``resolution`` when it is > 0 (:func:`quantize`: everything below sees the
+   quantized data);
+1. dr_m, its joint and sample (eq. 22 input; per-joint gains: the most
+   restrictive joint's, docs/models.md "Per-joint gains");
 2. mu from the configured selection (paper eq. 19/22, exact, fixed or none),
    always on the taught data alone;
 3. the start state (when the robot's position is given): within
@@ -24,7 +29,7 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
-from ff_common.servo_model import simulate
+from ff_common.servo_model import simulate, uniform_gain
 from ff_common.taught import TaughtData, max_differential_input
 from ff_common.validation import check_trajectory, check_vector
 from numpy.typing import NDArray
@@ -34,10 +39,11 @@ from .compensator import compensate, simulated_peak
 from .config import CompensatorConfig
 from .feedback import StartStateError, check_start
 from .optimal import OptimalSelection, select_pole_optimal
-from .pole_selection import (decay_horizon, peak_control_input, select_pole_exact,
+from .pole_selection import (JointPeak, PoleSelection, decay_horizon, default_mu_range,
+                             peak_control_input, restrictive_joint, select_pole_exact,
                              select_pole_for_trajectory)
 
-__all__ = ['Source', 'Prepared', 'StartStateError', 'prepare', 'summary_rows',
+__all__ = ['Source', 'Prepared', 'StartStateError', 'prepare', 'quantize', 'summary_rows',
            'format_summary']
 
 #: An approach whose exact check exceeds w_max is made this much longer, at most
@@ -67,15 +73,18 @@ class Prepared:
     source : {'paper', 'exact', 'fixed', 'none'}
         How mu was found.
     eta : int
-        Decay horizon of eq. (21).
+        Decay horizon of eq. (21) (per-joint Kv: the restrictive joint's).
     dr_max : float
-        Largest differential input |r[n] - r[n-1]| in rad.
+        Largest differential input |r[n] - r[n-1]| in rad. Per-joint Kv: that
+        of the most restrictive joint (the joint that sets mu for
+        ``'paper'``; else the largest eq. (19) peak at mu, or at the slowest
+        pole of the range when mu is None).
     dr_joint : int
-        Column carrying dr_max.
+        Column carrying dr_max (per-joint Kv: the most restrictive joint).
     dr_sample : int
         Sample index n carrying dr_max.
     predicted_peak : float or None
-        Eq. (19) at (mu, dr_max) in rad/s.
+        Eq. (19) at (mu, dr_max) in rad/s (with that joint's Kv and eta).
     simulated_peak : ndarray, shape (J,)
         Unsaturated peak |w| per joint in rad/s, simulated through the
         implemented compensator and the servo model (for 'none': the
@@ -93,7 +102,8 @@ class Prepared:
         Wall time of the preparation in s.
     reference : ndarray, shape (M + N, J)
         The taught-domain stream the commands were computed from, row for row
-        (the approach, then r): what the path tolerance compares the robot with.
+        (the approach, then r, quantized to ``resolution`` when it is > 0):
+        what the path tolerance compares the robot with.
     start : ndarray, shape (J,), or None
         The robot's position the exact check started from [rad]; None: at
         rest on r[0] (offline use).
@@ -140,22 +150,65 @@ def _select_optimal(r: NDArray[np.float64], cfg: CompensatorConfig,
 
 def _select(r: NDArray[np.float64], cfg: CompensatorConfig,
             start: NDArray[np.float64] | None
-            ) -> tuple[float | None, Source, int, bool, str]:
-    """mu, its source, iterations, convergence and note, from the taught data alone
-    (the selections other than 'optimal')."""
+            ) -> tuple[float | None, Source, int, bool, str, PoleSelection | None]:
+    """mu, its source, iterations, convergence, note and the paper selection (or None),
+    from the taught data alone (the selections other than 'optimal')."""
     if cfg.pole != 0.0:
-        return float(cfg.pole), 'fixed', 0, True, ''
+        return float(cfg.pole), 'fixed', 0, True, '', None
     if cfg.selection == 'none':
-        return None, 'none', 0, True, ''
+        return None, 'none', 0, True, '', None
     if cfg.selection == 'exact':
         res = select_pole_exact(r, cfg.w_max, cfg.kv, cfg.kp, cfg.period,
                                 discretization=cfg.discretization, mu_range=cfg.mu_range,
                                 initial_position=start, check_finite=False)
-        return float(res.mu), 'exact', res.iterations, res.converged, res.note
+        return float(res.mu), 'exact', res.iterations, res.converged, res.note, None
     res = select_pole_for_trajectory(r, cfg.w_max, cfg.kv, cfg.period, cfg.p,
                                      method='newton', mu_range=cfg.mu_range,
                                      check_finite=False)
-    return float(res.mu), 'paper', res.iterations, res.converged, res.note
+    return float(res.mu), 'paper', res.iterations, res.converged, res.note, res
+
+
+def quantize(r: NDArray[np.float64], resolution: float) -> NDArray[np.float64]:
+    """Taught data quantized to multiples of ``resolution`` [rad] (0: ``r`` unchanged).
+
+    ``round(r / resolution) * resolution``, as positions taught in encoder
+    counts (e.g. ``2 pi / 2**17`` for 17 bits); each value moves by at most
+    ``resolution / 2``.
+
+    Examples
+    --------
+    >>> quantize(np.array([[0.0, 0.26], [0.74, -0.26]]), 0.5).tolist()
+    [[0.0, 0.5], [0.5, -0.5]]
+    """
+    if resolution == 0.0:
+        return r
+    quantized: NDArray[np.float64] = np.round(r / resolution) * resolution
+    return quantized
+
+
+def _restrictive(r: NDArray[np.float64], cfg: CompensatorConfig, mu: float | None,
+                 paper: PoleSelection | None) -> tuple[JointPeak, float | None]:
+    """The joint whose eta, dr_m and eq. (19) peak the summary reports, and that peak.
+
+    One Kv: dr_m over every joint (as the paper). Per-joint Kv: the most
+    restrictive joint (the one that sets mu for the paper selection, else the
+    largest eq. (19) peak at mu).
+    """
+    kv = uniform_gain('kv', cfg.kv) if isinstance(cfg.kv, tuple) else cfg.kv
+    if kv is not None:
+        eta = decay_horizon(kv, cfg.period, cfg.p)
+        dr = max_differential_input(r, check_finite=False)
+        predicted = (None if mu is None
+                     else float(peak_control_input(mu, dr.value, kv, cfg.period, eta)))
+        return JointPeak(joint=int(dr.joint), sample=int(dr.sample), dr=float(dr.value),
+                         eta=eta, peak=0.0 if predicted is None else predicted), predicted
+    if paper is not None:
+        assert paper.dr_joint is not None and paper.dr_sample is not None
+        return JointPeak(joint=paper.dr_joint, sample=paper.dr_sample, dr=paper.dr_max,
+                         eta=paper.eta, peak=paper.predicted_peak), paper.predicted_peak
+    at = mu if mu is not None else (cfg.mu_range or default_mu_range(cfg.kv))[1]
+    jp = restrictive_joint(r, at, cfg.kv, cfg.period, cfg.p, check_finite=False)
+    return jp, None if mu is None else jp.peak
 
 
 def _stream(reference: NDArray[np.float64], mu: float | None, cfg: CompensatorConfig,
@@ -235,31 +288,31 @@ def prepare(taught: TaughtData, cfg: CompensatorConfig, *,
         raise ValueError(msg)
     t0 = time.perf_counter()
     r = check_trajectory('taught.positions', taught.positions)
+    cfg.gains(r.shape[1])          # the per-joint counts, naming the parameter
+    r = quantize(r, cfg.resolution)
     y0 = None if start is None else check_vector('start', start, r.shape[1])
     far = y0 is not None and bool(np.any(np.abs(y0 - r[0]) > cfg.start_tolerance))
     if far and not cfg.approach:
         assert y0 is not None
         check_start(y0, r[0], taught.joint_names, cfg.start_tolerance)
-    eta = decay_horizon(cfg.kv, cfg.period, cfg.p)
-    dr = max_differential_input(r, check_finite=False)
     optimal = None
     mu: float | None
     source: Source
+    paper = None
     if cfg.selection == 'optimal' and cfg.pole == 0.0:
         optimal = _select_optimal(r, cfg, fk)
         mu, source, iterations, converged, note = (optimal.mu, 'optimal',
                                                    len(optimal.evaluations), True, optimal.note)
     else:
-        mu, source, iterations, converged, note = _select(r, cfg, None if far else y0)
+        mu, source, iterations, converged, note, paper = _select(r, cfg, None if far else y0)
     if far:
         assert y0 is not None
         reference, u, sim, m = _approach_stream(r, mu, cfg, y0)
     else:
         (u, sim), reference, m = _stream(r, mu, cfg, y0), r, 0
-    predicted = (None if mu is None
-                 else float(peak_control_input(mu, dr.value, cfg.kv, cfg.period, eta)))
-    return Prepared(taught=taught, config=cfg, mu=mu, source=source, eta=eta,
-                    dr_max=float(dr.value), dr_joint=int(dr.joint), dr_sample=int(dr.sample),
+    dr, predicted = _restrictive(r, cfg, mu, paper)
+    return Prepared(taught=taught, config=cfg, mu=mu, source=source, eta=dr.eta,
+                    dr_max=dr.dr, dr_joint=dr.joint, dr_sample=dr.sample,
                     predicted_peak=predicted, simulated_peak=np.asarray(sim, dtype=float),
                     iterations=int(iterations), converged=bool(converged), note=note or '',
                     commands=u, compute_time=time.perf_counter() - t0, reference=reference,
@@ -274,11 +327,14 @@ def summary_rows(prep: Prepared) -> list[tuple[str, str]]:
     rows = [
         ('samples',
          f'{taught.n_samples} ({taught.duration:.3f} s at T = {cfg.period * 1e3:g} ms)'),
+        *([('resolution [rad]', f'{cfg.resolution:.6g} (taught data quantized)')]
+          if cfg.resolution > 0 else []),
         ('selection', prep.source),
         ('discretization', cfg.discretization if prep.mu is not None else 'n/a'),
         ('eta', str(prep.eta)),
         ('dr_m [rad]', (f'{prep.dr_max:.6e} on {names[prep.dr_joint]} at sample '
                         f'{prep.dr_sample} (t = {dr_time:.3f} s)')),
+        *_gain_rows(prep),
         ('mu [1/s]', 'none (uncompensated)' if prep.mu is None else repr(prep.mu)),
         ('predicted peak |w| [rad/s]',
          'n/a' if prep.predicted_peak is None else f'{prep.predicted_peak:.4f}'),
@@ -304,6 +360,27 @@ def summary_rows(prep: Prepared) -> list[tuple[str, str]]:
                     if prep.approach_samples else 'none')
         rows += [('start state', start), ('approach', approach)]
     return rows
+
+
+def _gain_rows(prep: Prepared) -> list[tuple[str, str]]:
+    """Per-joint gains: each joint's Kv/Kp and which joint sets mu (nothing for one gain)."""
+    cfg, names = prep.config, prep.taught.joint_names
+    if not cfg.per_joint_gains:
+        return []
+    kv, kp = cfg.gains(len(names))
+    gains = ', '.join(f'{n} {v:g}/{p:g}' for n, v, p in zip(names, kv, kp, strict=True))
+    binding = names[int(np.argmax(prep.simulated_peak))]
+    if prep.source == 'paper':
+        who = (f'{names[prep.dr_joint]} (the most restrictive joint: the slowest per-joint '
+               f'mu_m, eq. 22)')
+    elif prep.source == 'exact' or (prep.optimal is not None
+                                    and 'constraint active' in prep.optimal.note):
+        who = f'{binding} (the largest simulated peak |w| at the bound)'
+    elif prep.source == 'optimal':
+        who = f'the objective (the peak bound is not active; largest peak on {binding})'
+    else:
+        who = f'n/a ({prep.source}); restrictive joint (eq. 19) {names[prep.dr_joint]}'
+    return [('gains Kv/Kp [1/s]', gains), ('mu set by', who)]
 
 
 def _optimal_rows(opt: OptimalSelection) -> list[tuple[str, str]]:

@@ -32,7 +32,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
-from ff_common.servo_model import simulate
+from ff_common.servo_model import Gains, simulate
 from ff_common.validation import check_positive, check_trajectory, check_vector
 from numpy.typing import NDArray
 
@@ -158,7 +158,7 @@ def stop_profile(position: npt.ArrayLike, velocity: npt.ArrayLike, period: float
 
 
 def plan_stop(sent: npt.ArrayLike, period: float, max_acceleration: float | npt.ArrayLike, *,
-              kp: float, kv: float, w_max: float, hold: int = 0) -> StopPlan:
+              kp: Gains, kv: Gains, w_max: float, hold: int = 0) -> StopPlan:
     """The controlled stop after the commands already sent, checked against w_max.
 
     Parameters
@@ -170,8 +170,9 @@ def plan_stop(sent: npt.ArrayLike, period: float, max_acceleration: float | npt.
         Sample period T [s].
     max_acceleration : float or array_like, shape (J,)
         Deceleration limit per joint [rad/s^2].
-    kp, kv : float
-        Servo gains [1/s] of the exact check (DESIGN.md 2).
+    kp, kv : float or sequence of float, shape (J,)
+        Servo gains [1/s] of the exact check (DESIGN.md 2), one value or one
+        per joint (each joint simulated with its own).
     w_max : float
         Control-input limit w_m [rad/s].
     hold : int, optional
