@@ -22,7 +22,8 @@ import pytest
 from ff_common.taught import TaughtData
 from ff_compensator.compensator import simulated_peak
 from ff_compensator.config import CompensatorConfig, ConfigError, validate
-from ff_compensator.prepare import prepare, quantize, summary_rows
+from ff_common.servo_model import quantize
+from ff_compensator.prepare import prepare, summary_rows
 
 KV, KP, T, W_M = 150.0, 37.5, 0.002, 0.7
 RES17 = 2.0 * math.pi / 2**17

@@ -19,7 +19,8 @@ from ff_common.servo_model import simulate
 from ff_compensator.compensator import compensate
 from ff_compensator.synthetic import triangular_profile
 from servo_sim.config import ServoConfig, ServoConfigError, plant, validate
-from servo_sim.drive import REST_VELOCITY, Drive, Plant, quantize
+from ff_common.servo_model import quantize
+from servo_sim.drive import REST_VELOCITY, Drive, Plant
 
 KV, KP, T, W_M = 150.0, 37.5, 0.002, 0.7
 RES17 = 2.0 * math.pi / 2**17

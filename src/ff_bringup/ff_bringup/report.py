@@ -48,7 +48,7 @@ from ff_compensator.evaluation import cartesian_error
 from ff_compensator.pole_selection import (InfeasibleTrajectoryError, decay_horizon,
                                            peak_control_input, restrictive_joint)
 from ff_compensator.prepare import Prepared, prepare
-from ff_common.servo_model import check_gains, uniform_gain
+from ff_common.servo_model import check_gains, quantize, uniform_gain
 from ff_common.taught import TaughtData, max_differential_input
 
 from .bag import BagError
@@ -410,6 +410,7 @@ def fig8_curves(run: RunData, cfg: CompensatorConfig, *, mu_run: float | None = 
         simulated peak, recorded discretization) [rad/s].
     """
     kv, joint = _fig8_gain(run, cfg, joint)
+    taught = quantize(run.taught, cfg.resolution)     # what the compensator worked on
     lo, hi = -1.5 * kv, -0.5 * kv
     n = points
     if mu_run is not None and not lo <= mu_run <= hi:
@@ -419,10 +420,10 @@ def fig8_curves(run: RunData, cfg: CompensatorConfig, *, mu_run: float | None = 
     mu = np.linspace(lo, hi, n)
     if mu_run is not None and not np.any(mu == mu_run):
         mu = np.sort(np.append(mu, mu_run))
-    dr = max_differential_input(run.taught if joint is None else run.taught[:, joint:joint + 1])
+    dr = max_differential_input(taught if joint is None else taught[:, joint:joint + 1])
     eta = decay_horizon(kv, cfg.period, cfg.p)
     predicted = np.asarray(peak_control_input(mu, dr.value, kv, cfg.period, eta))
-    simulated = np.array([np.max(simulated_peak(run.taught, m, cfg.kv, cfg.kp, cfg.period,
+    simulated = np.array([np.max(simulated_peak(taught, m, cfg.kv, cfg.kp, cfg.period,
                                                 discretization=cfg.discretization))
                           for m in mu])
     return {'mu': mu, 'predicted': predicted, 'simulated': simulated}

@@ -53,6 +53,7 @@ from ff_common.validation import (
 )
 
 __all__ = [
+    'quantize',
     'SATURATION_RTOL',
     'DriveDiscretization',
     'JointDiscretization',
@@ -455,3 +456,22 @@ def _simulate_single(u: NDArray[np.float64], kp: float, kv: float, period: float
         return y, y_dot, w
     y, y_dot, w, _ = _simulate_sequential(u, kp, w_max, d, y0, np.zeros_like(y0))
     return y, y_dot, w
+
+
+def quantize(values: NDArray[np.float64], resolution: float) -> NDArray[np.float64]:
+    """``values`` rounded to the nearest multiple of ``resolution`` [rad]; 0: unchanged.
+
+    The one encoder-count model of the pipeline: taught data given in counts
+    (the compensator's ``resolution``) and the simulator's quantized position
+    feedback (its ``feedback_resolution``). Each value moves by at most
+    ``resolution / 2`` (round half to even).
+
+    Examples
+    --------
+    >>> quantize(np.array([[0.0, 0.26], [0.74, -0.26]]), 0.5).tolist()
+    [[0.0, 0.5], [0.5, -0.5]]
+    """
+    if resolution == 0.0:
+        return values
+    out: NDArray[np.float64] = resolution * np.rint(values / resolution)
+    return out

@@ -29,7 +29,7 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
-from ff_common.servo_model import simulate, uniform_gain
+from ff_common.servo_model import quantize, simulate, uniform_gain
 from ff_common.taught import TaughtData, max_differential_input
 from ff_common.validation import check_trajectory, check_vector
 from numpy.typing import NDArray
@@ -43,7 +43,7 @@ from .pole_selection import (JointPeak, PoleSelection, decay_horizon, default_mu
                              peak_control_input, restrictive_joint, select_pole_exact,
                              select_pole_for_trajectory)
 
-__all__ = ['Source', 'Prepared', 'StartStateError', 'prepare', 'quantize', 'summary_rows',
+__all__ = ['Source', 'Prepared', 'StartStateError', 'prepare', 'summary_rows',
            'format_summary']
 
 #: An approach whose exact check exceeds w_max is made this much longer, at most
@@ -166,24 +166,6 @@ def _select(r: NDArray[np.float64], cfg: CompensatorConfig,
                                      method='newton', mu_range=cfg.mu_range,
                                      check_finite=False)
     return float(res.mu), 'paper', res.iterations, res.converged, res.note, res
-
-
-def quantize(r: NDArray[np.float64], resolution: float) -> NDArray[np.float64]:
-    """Taught data quantized to multiples of ``resolution`` [rad] (0: ``r`` unchanged).
-
-    ``round(r / resolution) * resolution``, as positions taught in encoder
-    counts (e.g. ``2 pi / 2**17`` for 17 bits); each value moves by at most
-    ``resolution / 2``.
-
-    Examples
-    --------
-    >>> quantize(np.array([[0.0, 0.26], [0.74, -0.26]]), 0.5).tolist()
-    [[0.0, 0.5], [0.5, -0.5]]
-    """
-    if resolution == 0.0:
-        return r
-    quantized: NDArray[np.float64] = np.round(r / resolution) * resolution
-    return quantized
 
 
 def _restrictive(r: NDArray[np.float64], cfg: CompensatorConfig, mu: float | None,

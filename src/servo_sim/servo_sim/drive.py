@@ -75,12 +75,11 @@ import numpy as np
 import numpy.typing as npt
 from numpy.typing import NDArray
 
-from ff_common.servo_model import SATURATION_RTOL, discretize_drive, step_kernel
+from ff_common.servo_model import SATURATION_RTOL, discretize_drive, quantize, step_kernel
 from ff_common.validation import (check_nonnegative, check_optional_positive, check_positive,
                                   check_vector)
 
-__all__ = ['REST_VELOCITY', 'Plant', 'DriveStep', 'DriveState', 'Drive', 'commands_differ',
-           'quantize']
+__all__ = ['REST_VELOCITY', 'Plant', 'DriveStep', 'DriveState', 'Drive', 'commands_differ']
 
 #: Speed [rad/s] at or below which the drive counts as at rest (|y'| and |w|), and
 #: at or below which two successive commands, |u[n] - u[n-1]| / T, count as equal.
@@ -164,19 +163,6 @@ def _resolve(plant: Plant, kp: float, kv: float, period: float, size: int) -> _P
         a12=np.array([x.a12 for x in d]), a22=np.array([x.a22 for x in d]),
         b1=np.array([x.b1 for x in d]), b2=np.array([x.b2 for x in d]),
         period=period, resolution=resolution, ideal=ideal)
-
-
-def quantize(position: NDArray[np.float64], resolution: float) -> NDArray[np.float64]:
-    """``position`` rounded to the nearest multiple of ``resolution`` [rad]; 0: unchanged.
-
-    Examples
-    --------
-    >>> quantize(np.array([0.26, -0.74, 0.1]), 0.5).tolist()
-    [0.5, -0.5, 0.0]
-    """
-    if resolution == 0.0:
-        return position
-    return resolution * np.rint(position / resolution)
 
 
 def _from_rest(y: NDArray[np.float64], w: NDArray[np.float64], tau: NDArray[np.float64],
