@@ -1,4 +1,4 @@
-"""ROS-free numpy decoder of serialized ``trajectory_msgs/msg/JointTrajectory`` messages.
+"""ROS-free numpy decoder (and encoder) of serialized ``trajectory_msgs/msg/JointTrajectory``.
 
 The bytes are what :func:`rclpy.serialization.serialize_message` returns and
 what a ``raw=True`` subscription delivers: plain CDR (XCDR1, as Fast DDS
@@ -10,7 +10,11 @@ views over the buffer, so a node can decode in a worker thread.
 * :func:`peek_point_count` -- joint_names and the number of points, from the
   header only, so a node can reject an oversized trajectory before decoding;
 * :func:`decode_joint_trajectory` -- the whole message as a
-  :class:`DecodedTrajectory`.
+  :class:`DecodedTrajectory`;
+* :func:`encode_joint_trajectory` -- the inverse: arrays to the CDR_LE bytes
+  a publisher sends as they are (``Publisher.publish(bytes)``), written with
+  the same strided views; :func:`encode_path` does the same for the
+  ``nav_msgs/msg/Path`` of a sampled Cartesian reference.
 
 Layout (XCDR1): a 4-byte encapsulation header (``00 01`` CDR_LE or ``00 00``
 CDR_BE, then 2 option bytes), after which every primitive is aligned to its
@@ -36,13 +40,16 @@ partially or wrongly decoded array.
 from __future__ import annotations
 
 import struct
+import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 from numpy.typing import NDArray
 
 __all__ = ['CdrError', 'CdrLayoutError', 'DecodedTrajectory', 'peek_point_count',
-           'decode_joint_trajectory', 'POINT_FIELDS']
+           'decode_joint_trajectory', 'encode_joint_trajectory', 'encode_path', 'POINT_FIELDS']
 
 #: The double sequences of a JointTrajectoryPoint, in serialization order.
 POINT_FIELDS = ('positions', 'velocities', 'accelerations', 'effort')
@@ -498,3 +505,236 @@ def decode_joint_trajectory(data: bytes | memoryview) -> DecodedTrajectory:
     positions, velocities, accelerations, effort = points.fields
     return DecodedTrajectory(header.stamp_ns, header.frame_id, header.joint_names, positions,
                              velocities, accelerations, effort, points.times_ns)
+
+
+# --------------------------------------------------------------------------- encoder
+
+_CDR_LE_HEADER = b'\x00\x01\x00\x00'
+_INT32_RANGE = (-2**31, 2**31)
+
+
+class _Writer:
+    """Sequential little-endian CDR writer of the (short) parts before the points.
+
+    Padding bytes are zero (rclpy leaves them as they were in its buffer).
+    """
+
+    __slots__ = ('out',)
+
+    def __init__(self) -> None:
+        self.out = bytearray(_CDR_LE_HEADER)
+
+    def align(self, size: int) -> None:
+        """Pad with zeros up to the alignment of a primitive of ``size`` bytes."""
+        self.out += bytes(-(len(self.out) - _HEADER_SIZE) % size)
+
+    def uint32(self, value: int) -> None:
+        """An aligned uint32."""
+        self.align(4)
+        self.out += struct.pack('<I', value)
+
+    def time_ns(self, ns: int, what: str) -> None:
+        """A builtin_interfaces Time/Duration (int32 sec, uint32 nanosec) from ns."""
+        sec, nanosec = divmod(int(ns), _NS_PER_S)
+        if not _INT32_RANGE[0] <= sec < _INT32_RANGE[1]:
+            raise ValueError(f'{what} = {ns} ns is outside the int32 seconds of a Time')
+        self.align(4)
+        self.out += struct.pack('<iI', sec, nanosec)
+
+    def string(self, value: str, what: str) -> None:
+        """A string: uint32 length counting the NUL, the UTF-8 bytes, the NUL."""
+        raw = _string_bytes(value, what)
+        self.uint32(len(raw))
+        self.out += raw
+
+
+def _string_bytes(value: str, what: str) -> bytes:
+    """UTF-8 bytes of ``value`` with the NUL terminator; ValueError if it holds a NUL."""
+    raw = str(value).encode('utf-8')
+    if b'\0' in raw:
+        raise ValueError(f'{what} {value!r} contains a NUL character')
+    return raw + b'\0'
+
+
+def _field_bits(field: str, values: npt.ArrayLike | None, n_points: int, n_joints: int,
+                *, optional: bool) -> NDArray[np.uint64]:
+    """(N, J) or, for an optional field not given or (N, 0), (N, 0) float64 bit patterns."""
+    if values is None and optional:
+        return np.empty((n_points, 0), dtype=np.uint64)
+    arr = np.ascontiguousarray(values, dtype=np.float64)
+    if optional and arr.shape == (n_points, 0):
+        return arr.view(np.uint64)
+    if arr.shape != (n_points, n_joints):
+        empty = ' or (N, 0)' if optional else ''
+        raise ValueError(f'{field} must have shape (N, J) = ({n_points}, {n_joints}){empty}, '
+                         f'got {arr.shape}')
+    return arr.view(np.uint64)
+
+
+def _split_times(times_ns: npt.ArrayLike, what: str) -> tuple[NDArray[np.int64],
+                                                                 NDArray[np.int64]]:
+    """(sec, nanosec) of integer ns, nanosec in [0, 10^9); ValueError outside int32 seconds."""
+    t = np.asarray(times_ns)
+    if t.ndim != 1 or (t.size and t.dtype.kind not in 'iu'):
+        raise ValueError(f'{what} must be a 1-D array of integer ns, got {t.dtype} {t.shape}')
+    if t.size:
+        lo, hi = int(t.min()), int(t.max())
+        if lo < _INT32_RANGE[0] * _NS_PER_S or hi >= _INT32_RANGE[1] * _NS_PER_S:
+            raise ValueError(f'{what} spans [{lo}, {hi}] ns, outside the int32 seconds of a '
+                             f'Duration')
+    sec, nanosec = np.divmod(t.astype(np.int64), _NS_PER_S)
+    return sec, nanosec
+
+
+def _write_points(out: NDArray[np.uint8], base: int, bits: tuple[NDArray[np.uint64], ...],
+                  sec: NDArray[np.int64], nanosec: NDArray[np.int64]) -> None:
+    """Write N points of uniform counts at ``out[base:]`` (zeroed) with strided views.
+
+    The inverse of :meth:`_UniformLayout.decode`, block by block so that every field
+    of a block is written while its bytes are still in the cache.
+    """
+    n = int(sec.shape[0])
+    counts = tuple(int(b.shape[1]) for b in bits)
+    layout = _UniformLayout(base, counts, n, sys.maxsize)
+    buf = out.data
+    u8, i4, u4 = (np.dtype('<' + code) for code in ('u8', 'i4', 'u4'))
+    for lay, start, first, rows in layout.blocks(n):
+        stop = first + rows
+        for f, width in enumerate(counts):
+            _strided(buf, u4, start + lay.count_offsets[f], rows, layout.stride)[...] = width
+            if width:
+                _strided(buf, u8, start + lay.data_offsets[f], rows, layout.stride,
+                         width)[...] = bits[f][first:stop]
+        _strided(buf, i4, start + lay.time_offset, rows, layout.stride)[...] = sec[first:stop]
+        _strided(buf, u4, start + lay.time_offset + 4, rows,
+                 layout.stride)[...] = nanosec[first:stop]
+
+
+def encode_joint_trajectory(joint_names: Sequence[str], positions: npt.ArrayLike,
+                            times_ns: npt.ArrayLike, *, stamp_ns: int = 0, frame_id: str = '',
+                            velocities: npt.ArrayLike | None = None,
+                            accelerations: npt.ArrayLike | None = None,
+                            effort: npt.ArrayLike | None = None) -> bytes:
+    """Serialize a ``trajectory_msgs/msg/JointTrajectory`` from arrays (CDR_LE, XCDR1).
+
+    The inverse of :func:`decode_joint_trajectory`: the bytes are those of
+    ``rclpy.serialization.serialize_message`` for the same message, except that
+    padding bytes are zero (rclpy leaves whatever its buffer held) and there is
+    nothing after the last point (rclpy's buffer may be longer). A publisher of
+    JointTrajectory sends them as they are (``Publisher.publish(data)``). The
+    points are written with numpy strided views, without a Python object per point.
+
+    Parameters
+    ----------
+    joint_names : sequence of str
+        The J joint names (no NUL character).
+    positions : array_like, shape (N, J)
+        points[i].positions; doubles are copied bit for bit (NaN payloads, -0.0).
+    times_ns : array_like of int, shape (N,)
+        points[i].time_from_start in ns (may be negative; whole seconds within int32).
+    stamp_ns : int, optional
+        header.stamp in ns (sec = floor(stamp_ns / 10^9), nanosec the rest).
+    frame_id : str, optional
+        header.frame_id.
+    velocities, accelerations, effort : array_like, shape (N, J) or (N, 0), optional
+        None or (N, 0): empty in every point.
+
+    Returns
+    -------
+    bytes
+        The serialized message, starting with the CDR_LE encapsulation header.
+
+    Raises
+    ------
+    ValueError
+        A shape that is not (N, J) (or (N, 0) for an optional field), times that are
+        not integers or whose seconds do not fit int32, a string holding a NUL.
+    """
+    names = [str(name) for name in joint_names]
+    sec, nanosec = _split_times(times_ns, 'times_ns')
+    n, j = int(sec.shape[0]), len(names)
+    bits = (_field_bits('positions', positions, n, j, optional=False),
+            _field_bits('velocities', velocities, n, j, optional=True),
+            _field_bits('accelerations', accelerations, n, j, optional=True),
+            _field_bits('effort', effort, n, j, optional=True))
+    w = _Writer()
+    w.time_ns(stamp_ns, 'stamp_ns')
+    w.string(frame_id, 'frame_id')
+    w.uint32(j)
+    for i, name in enumerate(names):
+        w.string(name, f'joint_names[{i}]')
+    w.uint32(n)
+    base = len(w.out)
+    counts = tuple(int(b.shape[1]) for b in bits)
+    head = _point_layout((base - _HEADER_SIZE) % 8, counts)
+    tail = _point_layout((base - _HEADER_SIZE + head.size) % 8, counts)
+    size = base + (head.size + (n - 1) * tail.size if n else 0)
+    out = np.zeros(size, dtype=np.uint8)
+    out[:base] = np.frombuffer(bytes(w.out), dtype=np.uint8)
+    _write_points(out, base, bits, sec, nanosec)
+    return out.tobytes()
+
+
+def _pose_data_offset(phase: int, frame_bytes: int) -> int:
+    """Offset of pose.position.x inside a PoseStamped starting ``phase`` past 8-alignment."""
+    off = 12 + frame_bytes            # stamp (8), frame_id length (4), frame_id bytes + NUL
+    return off + -(phase + off) % 8
+
+
+def encode_path(positions: npt.ArrayLike, stamps_ns: npt.ArrayLike, *, stamp_ns: int = 0,
+                frame_id: str = '', orientations: npt.ArrayLike | None = None) -> bytes:
+    """Serialize a ``nav_msgs/msg/Path`` of N poses sharing ``frame_id`` (CDR_LE, XCDR1).
+
+    Bytes as :func:`encode_joint_trajectory` makes them (zero padding, nothing
+    after the last pose). Every pose is a ``geometry_msgs/PoseStamped`` whose
+    header carries ``stamps_ns[i]`` and ``frame_id``.
+
+    Parameters
+    ----------
+    positions : array_like, shape (N, 3)
+        poses[i].pose.position x, y, z (copied bit for bit).
+    stamps_ns : array_like of int, shape (N,)
+        poses[i].header.stamp in ns.
+    stamp_ns : int, optional
+        The Path's header.stamp in ns.
+    frame_id : str, optional
+        The frame of the Path and of every pose.
+    orientations : array_like, shape (N, 4), optional
+        poses[i].pose.orientation x, y, z, w; None: the identity (0, 0, 0, 1).
+
+    Raises
+    ------
+    ValueError
+        Wrong shapes, stamps outside int32 seconds, a frame_id holding a NUL.
+    """
+    sec, nanosec = _split_times(stamps_ns, 'stamps_ns')
+    n = int(sec.shape[0])
+    xyz = _field_bits('positions', positions, n, 3, optional=False)
+    quat = (np.tile(np.array([0.0, 0.0, 0.0, 1.0]), (n, 1)) if orientations is None
+            else np.asarray(orientations, dtype=np.float64))
+    xyzw = _field_bits('orientations', quat, n, 4, optional=False)
+    w = _Writer()
+    w.time_ns(stamp_ns, 'stamp_ns')
+    w.string(frame_id, 'frame_id')
+    w.uint32(n)
+    base = len(w.out)
+    frame = np.frombuffer(_string_bytes(frame_id, 'frame_id'), dtype=np.uint8)
+    # A pose ends 8-aligned (on a double), so every pose after the first starts at phase 0.
+    head = _pose_data_offset((base - _HEADER_SIZE) % 8, frame.size) + 56
+    stride = _pose_data_offset(0, frame.size) + 56
+    out = np.zeros(base + (head + (n - 1) * stride if n else 0), dtype=np.uint8)
+    out[:base] = np.frombuffer(bytes(w.out), dtype=np.uint8)
+    buf = out.data
+    u8, i4, u4, b1 = (np.dtype(code) for code in ('<u8', '<i4', '<u4', 'u1'))
+    for start, first, rows, data in ((base, 0, min(n, 1), head - 56),
+                                     (base + head, 1, n - 1, stride - 56)):
+        if rows <= 0:
+            continue
+        stop = first + rows
+        _strided(buf, i4, start, rows, stride)[...] = sec[first:stop]
+        _strided(buf, u4, start + 4, rows, stride)[...] = nanosec[first:stop]
+        _strided(buf, u4, start + 8, rows, stride)[...] = frame.size
+        _strided(buf, b1, start + 12, rows, stride, frame.size)[...] = frame
+        _strided(buf, u8, start + data, rows, stride, 3)[...] = xyz[first:stop]
+        _strided(buf, u8, start + data + 24, rows, stride, 4)[...] = xyzw[first:stop]
+    return out.tobytes()

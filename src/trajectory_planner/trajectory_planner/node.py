@@ -27,6 +27,12 @@ The parameters are :class:`~trajectory_planner.config.PlannerConfig`; one
 validator checks them at start-up (invalid: one FATAL line naming parameter
 and value, exit code 2) and on every change (rejected with that reason).
 
+Both messages are published as their CDR bytes (:func:`taught_data_bytes`,
+:func:`reference_path_bytes`, written by :mod:`ff_common.cdr` with numpy, no
+Python object per sample; ``Publisher.publish`` takes serialized bytes), the
+same messages :func:`taught_data_message` and :func:`reference_path_message`
+build as rclpy objects (kept for tests and tools).
+
 All the mathematics is in the pure core (:mod:`trajectory_planner.planning`);
 this file only wires parameters, topics and the service to it. On a bad
 scenario (unreadable or invalid file, unreachable waypoint, radius that does
@@ -40,7 +46,9 @@ from collections.abc import Iterable
 from dataclasses import replace
 from typing import Any
 
+import numpy as np
 from builtin_interfaces.msg import Duration, Time
+from ff_common.cdr import encode_joint_trajectory, encode_path
 from ff_common.ros import (changed_values, declare_config, ns_from_stamp, read_config_values,
                            spin_node, stamp_from_ns)
 from ff_common.taught import TaughtData
@@ -62,6 +70,8 @@ __all__ = [
     'TrajectoryPlannerNode',
     'taught_data_message',
     'reference_path_message',
+    'taught_data_bytes',
+    'reference_path_bytes',
     'main',
     'LATCHED_QOS',
 ]
@@ -136,6 +146,30 @@ def reference_path_message(planned: PlannedTrajectory, frame_id: str, stamp: Tim
     return msg
 
 
+def taught_data_bytes(taught: TaughtData, stamp_ns: int) -> bytes:
+    """:func:`taught_data_message` serialized (CDR), built from the arrays directly.
+
+    Same message, same times (``t_start + n T`` in integer ns), header.stamp
+    ``stamp_ns`` [ns], frame_id empty; without a Python object per point (6 joints
+    x 300 000 points in a few tens of ms instead of seconds).
+    """
+    start_ns, period_ns = _ns(taught.t_start), _ns(taught.period)
+    times_ns = start_ns + period_ns * np.arange(taught.n_samples, dtype=np.int64)
+    return encode_joint_trajectory(taught.joint_names, taught.positions, times_ns,
+                                   stamp_ns=stamp_ns)
+
+
+def reference_path_bytes(planned: PlannedTrajectory, frame_id: str, stamp_ns: int) -> bytes:
+    """:func:`reference_path_message` serialized (CDR), built from the arrays directly.
+
+    Pose n is stamped ``stamp_ns + n T`` [ns] in ``frame_id``, orientation identity.
+    """
+    period_ns = _ns(planned.taught.period)
+    n = planned.cartesian.shape[0]
+    stamps_ns = stamp_ns + period_ns * np.arange(n, dtype=np.int64)
+    return encode_path(planned.cartesian, stamps_ns, stamp_ns=stamp_ns, frame_id=frame_id)
+
+
 # rclpy ships no type information: Node is Any to mypy.
 class TrajectoryPlannerNode(Node):  # type: ignore[misc]
     """Plans the taught data at start-up and on ``~/replan``; publishes it latched.
@@ -199,9 +233,10 @@ class TrajectoryPlannerNode(Node):  # type: ignore[misc]
             message = f'planning failed, nothing published: {exc}'
             self.get_logger().error(message)
             return False, message
-        stamp = self.get_clock().now().to_msg()
-        self._taught_pub.publish(taught_data_message(planned.taught, stamp))
-        self._path_pub.publish(reference_path_message(planned, cfg.frame_id, stamp))
+        stamp_ns = self.get_clock().now().nanoseconds
+        # Serialized bytes: rclpy's Publisher.publish sends bytes as they are (publish_raw).
+        self._taught_pub.publish(taught_data_bytes(planned.taught, stamp_ns))
+        self._path_pub.publish(reference_path_bytes(planned, cfg.frame_id, stamp_ns))
         self.planned = planned
         self.get_logger().info(_summary_text(scenario, planned))
         s, names = planned.summary, planned.taught.joint_names
