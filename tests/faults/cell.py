@@ -1,0 +1,304 @@
+"""Helpers of the fault suite: the processes, the observer node, the cell set-up.
+
+* :class:`Process` -- one started executable (pid, log, /proc status);
+* :class:`Probe` -- an in-process node on the test's ``graph`` that records
+  ``modified_taught_data``, ``joint_states``, ``control_input`` and
+  ``/diagnostics`` with their receipt times (monotonic), publishes
+  ``taught_data`` and calls services;
+* :func:`start_cell` -- a servo process resting on r[0] and a compensator
+  process, both discovered and matched before the test goes on;
+* :func:`applied_commands` -- what a drive applied at each tick, from its
+  outputs alone: u = y + w / Kp (the position loop, unsaturated);
+* :func:`joint_trajectory_cdr` -- a serialized JointTrajectory built with
+  numpy (rclpy builds one Python object per point: far too slow for 10^6).
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from ff_compensator.compensator import compensate
+from ff_compensator.node import TAUGHT_QOS
+from ff_compensator.pole_selection import select_pole_for_trajectory
+
+KP, KV, W_MAX, T = 37.5, 150.0, 0.7, 0.002
+#: The compensator's default max_acceleration [rad/s^2] (controlled stop).
+MAX_ACCELERATION = 1.5
+NAMES = ('joint1', 'joint2')
+STREAM = 'ff_compensator: stream'
+SELECTION = 'ff_compensator: selection'
+DRIVE = 'servo_sim: drive'
+#: Deep and reliable: the probe must not lose a sample of a 2 ms stream.
+RECORD_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+ERROR = 2
+
+
+@dataclass
+class Process:
+    """One started executable."""
+
+    name: str
+    popen: subprocess.Popen[bytes]
+    log: Path
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def output(self) -> str:
+        """Everything the process wrote so far (stdout and stderr)."""
+        return self.log.read_text(errors='replace')
+
+    def status_kb(self, key: str) -> int:
+        """A ``kB`` field of /proc/<pid>/status (VmRSS, VmHWM)."""
+        for line in Path(f'/proc/{self.pid}/status').read_text().splitlines():
+            if line.startswith(key + ':'):
+                return int(line.split()[1])
+        raise KeyError(key)
+
+
+@dataclass(frozen=True)
+class Status:
+    """One DiagnosticStatus as received, with its receipt time (monotonic)."""
+
+    t: float
+    name: str
+    level: int
+    message: str
+    values: dict[str, str]
+
+
+def stamp_ns(msg: Any) -> int:
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+
+
+def wait_until(predicate: Callable[[], Any], timeout: float, what: str) -> Any:
+    """Poll until ``predicate()`` is truthy and return it, or fail the test."""
+    end = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > end:
+            pytest.fail(f'timed out after {timeout} s waiting for {what}')
+        time.sleep(0.01)
+
+
+def wait_alive(procs: Sequence[Process], predicate: Callable[[], Any], timeout: float,
+               what: str) -> Any:
+    """:func:`wait_until`, failing at once (with the log's tail) if a process exits."""
+    def check() -> Any:
+        for p in procs:
+            if not p.alive():
+                pytest.fail(f'{p.name} exited with {p.popen.returncode} while waiting for '
+                            f'{what}:\n{p.output()[-3000:]}')
+        return predicate()
+    return wait_until(check, timeout, what)
+
+
+class Probe:
+    """The test's observer node (spun by the graph's executor thread)."""
+
+    def __init__(self, graph: Any, name: str = 'fault_probe') -> None:
+        self.graph = graph
+        self.node = graph.node(name)
+        self.commands: list[tuple[float, JointState]] = []
+        self.states: list[tuple[float, JointState]] = []
+        self.inputs: list[tuple[float, JointState]] = []
+        self.statuses: list[Status] = []
+        node = self.node
+        node.create_subscription(JointState, 'modified_taught_data',
+                                 lambda m: self.commands.append((time.monotonic(), m)),
+                                 RECORD_QOS)
+        node.create_subscription(JointState, 'joint_states',
+                                 lambda m: self.states.append((time.monotonic(), m)),
+                                 RECORD_QOS)
+        node.create_subscription(JointState, 'control_input',
+                                 lambda m: self.inputs.append((time.monotonic(), m)),
+                                 RECORD_QOS)
+        node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 100)
+        self.taught = node.create_publisher(JointTrajectory, 'taught_data', TAUGHT_QOS)
+        self._clients: dict[str, Any] = {}
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        now = time.monotonic()
+        for s in msg.status:
+            self.statuses.append(Status(now, s.name, s.level[0] if isinstance(s.level, bytes)
+                                        else int(s.level), s.message,
+                                        {kv.key: kv.value for kv in s.values}))
+
+    # -- recorded data --------------------------------------------------------------
+    def positions(self) -> np.ndarray:
+        """Every command received so far, (N, J)."""
+        return np.array([m.position for _, m in list(self.commands)], dtype=float)
+
+    def status(self, name: str, predicate: Callable[[Status], bool] = lambda s: True,
+               since: float = -math.inf) -> Status | None:
+        """The first status named ``name`` received at or after ``since`` that matches."""
+        for s in list(self.statuses):
+            if s.name == name and s.t >= since and predicate(s):
+                return s
+        return None
+
+    def latest(self, name: str) -> Status | None:
+        found = [s for s in list(self.statuses) if s.name == name]
+        return found[-1] if found else None
+
+    def wait_status(self, name: str, predicate: Callable[[Status], bool], timeout: float,
+                    what: str, since: float = -math.inf) -> Status:
+        return wait_until(lambda: self.status(name, predicate, since), timeout,  # type: ignore[no-any-return]
+                          f'{name}: {what}')
+
+    # -- services -------------------------------------------------------------------
+    def call(self, srv_type: Any, service: str, timeout: float = 10.0,
+             request: Any = None) -> tuple[Any, float]:
+        """Call ``service``; (response, seconds from the call to the response)."""
+        client = self._clients.get(service)
+        if client is None:
+            client = self._clients[service] = self.node.create_client(srv_type, service)
+            if not client.wait_for_service(timeout_sec=timeout):
+                pytest.fail(f'service {service} did not appear within {timeout} s')
+        done = threading.Event()
+        t0 = time.perf_counter()
+        future = client.call_async(srv_type.Request() if request is None else request)
+        future.add_done_callback(lambda _: done.set())
+        if not done.wait(timeout):
+            pytest.fail(f'{service} did not answer within {timeout} s')
+        return future.result(), time.perf_counter() - t0
+
+
+def start_cell(launch: Callable[..., Process], probe: Probe, r0: Sequence[float] | None, *,
+               servo: Mapping[str, Any] | None = None,
+               compensator: Mapping[str, Any] | None = None,
+               names: Sequence[str] = NAMES) -> tuple[Process | None, Process]:
+    """A servo process at rest on ``r0`` (None: no servo) and a compensator process.
+
+    Both are started at once (their start-up is the slow part); returns once the
+    probe hears the servo and both processes' endpoints are discovered.
+    """
+    servo_proc = None
+    if r0 is not None:
+        servo_proc = launch('servo_sim', {'joint_names': list(names),
+                                          'initial_positions': [float(v) for v in r0],
+                                          **(servo or {})})
+    comp = launch('ff_compensator', {'start_delay': 0.1,
+                                     'wait_for_subscribers': 1 if r0 is None else 2,
+                                     **(compensator or {})})
+    node = probe.node
+    procs = [p for p in (servo_proc, comp) if p is not None]
+    need_cmd_subs = 1 if r0 is None else 2          # the probe (and the servo)
+    wait_alive(procs, lambda: probe.taught.get_subscription_count() >= 1, 60,
+               'the compensator subscribing taught_data')
+    wait_alive(procs, lambda: node.count_subscribers('/modified_taught_data') >= need_cmd_subs
+               and node.count_subscribers('/joint_states') >= 2, 60,
+               'the command stream and joint_states subscriptions')
+    if servo_proc is not None:
+        wait_alive(procs, lambda: probe.states, 60, 'the servo broadcasting joint_states')
+    time.sleep(0.5)      # let the matches settle both ways (reliable handshakes)
+    return servo_proc, comp
+
+
+def nominal_commands(r: np.ndarray) -> np.ndarray:
+    """What the compensator streams for ``r`` under its defaults (robot at rest on r[0])."""
+    mu = select_pole_for_trajectory(r, W_MAX, KV, T).mu
+    u: np.ndarray = compensate(r, mu, KV, KP, T)
+    return u
+
+
+def applied_commands(probe: Probe) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(stamps [ns], u applied (K, J), w (K, J)) of every drive step the probe heard.
+
+    The servo publishes y[n] on joint_states and w[n] = Kp (u[n] - y[n]) (unsaturated)
+    on control_input with the same stamp, so u[n] = y[n] + w[n] / Kp.
+    """
+    y_by_stamp = {stamp_ns(m): m.position for _, m in list(probe.states)}
+    stamps, u, w = [], [], []
+    for _, m in list(probe.inputs):
+        s = stamp_ns(m)
+        y = y_by_stamp.get(s)
+        if y is None:
+            continue
+        wk = np.asarray(m.velocity, dtype=float)
+        stamps.append(s)
+        w.append(wk)
+        u.append(np.asarray(y, dtype=float) + wk / KP)
+    order = np.argsort(stamps, kind='stable')
+    return (np.asarray(stamps, dtype=np.int64)[order], np.asarray(u)[order],
+            np.asarray(w)[order])
+
+
+def saturated_samples(status: Status) -> int:
+    """Sum of the servo's 'saturated samples <joint>' values."""
+    return sum(int(v) for k, v in status.values.items() if k.startswith('saturated samples'))
+
+
+def at_rest_tail(positions: np.ndarray, samples: int = 20) -> bool:
+    """The last ``samples`` commands are all equal (the stream ended at rest)."""
+    tail = positions[-samples:]
+    return bool(positions.shape[0] >= samples and np.all(tail == tail[-1]))
+
+
+# -- a serialized JointTrajectory built with numpy ------------------------------------------
+def _align(offset: int, size: int) -> int:
+    return (offset + size - 1) // size * size
+
+
+def joint_trajectory_cdr(positions: np.ndarray, period: float = T,
+                         names: Sequence[str] = NAMES) -> bytes:
+    """The CDR bytes (XCDR1, little endian) of a JointTrajectory with one point per row of
+    ``positions`` (N, J) at time_from_start n * period, positions only; what
+    rclpy.serialization.serialize_message gives for tests/ros_helpers.trajectory_msg."""
+    n, j = positions.shape
+    head = bytearray()
+
+    def put(fmt_bytes: bytes, size: int) -> None:
+        head.extend(b'\0' * (_align(len(head), size) - len(head)))
+        head.extend(fmt_bytes)
+
+    def u32(v: int) -> None:
+        put(int(v).to_bytes(4, 'little'), 4)
+
+    u32(0)
+    u32(0)                                    # header.stamp
+    u32(1)
+    head.extend(b'\0')                        # frame_id ''
+    u32(len(names))
+    for name in names:
+        raw = name.encode() + b'\0'
+        u32(len(raw))
+        head.extend(raw)
+    u32(n)
+    step = round(period * 1e9)
+    ns = np.arange(n, dtype=np.int64) * step
+    sec, nsec = ns // 1_000_000_000, ns % 1_000_000_000
+    # Each point: uint32 count, pad to 8, J doubles, 3 empty sequences, int32 sec, uint32 ns.
+    first_pad = (_align(len(head) + 4, 8) - (len(head) + 4))
+    stride = 4 + 8 * j + 12 + 8                 # once a point starts at 4 mod 8: no padding
+    body = np.zeros((n, stride), dtype=np.uint8)
+    body[:, 0:4].view('<u4')[:, 0] = j
+    body[:, 4:4 + 8 * j].view('<f8')[:] = positions
+    body[:, 4 + 8 * j + 12:4 + 8 * j + 16].view('<i4')[:, 0] = sec
+    body[:, 4 + 8 * j + 16:4 + 8 * j + 20].view('<u4')[:, 0] = nsec
+    if first_pad:                               # the first point starts at 0 mod 8
+        first = np.concatenate([body[0, :4], np.zeros(first_pad, np.uint8), body[0, 4:]])
+        payload = first.tobytes() + body[1:].tobytes()
+    else:
+        payload = body.tobytes()
+    return b'\x00\x01\x00\x00' + bytes(head) + payload
