@@ -62,8 +62,8 @@ def test_start_state_names_joint_actual_and_expected():
     check_start([0.0, 0.205], [0.0, 0.2], ['j1', 'j2'], 0.01)          # within
     with pytest.raises(StartStateError, match=(
             r'j1 is at 1\.900000 rad, the trajectory starts at 0\.000000 rad \(1\.900000 rad '
-            r'away; j2 is at -0\.100000 rad, the trajectory starts at 0\.200000 rad '
-            r'\(0\.300000 rad away, start_tolerance 0\.01 rad\)')):
+            r'away\); j2 is at -0\.100000 rad, the trajectory starts at 0\.200000 rad '
+            r'\(0\.300000 rad away\) \(start_tolerance 0\.01 rad\)')):
         check_start([1.9, -0.1], [0.0, 0.2], ['j1', 'j2'], 0.01)
 
 

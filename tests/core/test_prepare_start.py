@@ -54,7 +54,7 @@ def test_start_beyond_tolerance_is_refused_naming_joint_actual_and_expected():
     start = taught.positions[0] + np.array([0.0, 0.3, 0.0])
     with pytest.raises(StartStateError, match=(
             r'joint2 is at 1\.200000 rad, the trajectory starts at 0\.900000 rad '
-            r'\(0\.300000 rad away, start_tolerance 0\.01 rad\)')):
+            r'\(0\.300000 rad away\) \(start_tolerance 0\.01 rad\)')):
         prepare(taught, CFG, start=start)
 
 

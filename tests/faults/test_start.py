@@ -116,10 +116,6 @@ def test_unknown_joints_are_rejected_naming_them(launch, probe):
     assert not probe.commands
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'ff_compensator.feedback.check_start: with more than one joint away from r[0] the '
-    "refusal message opens a '(' per joint ('... (0.300000 rad away; joint2 ...') but "
-    'closes only the last one'))
 def test_refusal_message_is_well_formed():
     from ff_compensator.feedback import StartStateError, check_start
 

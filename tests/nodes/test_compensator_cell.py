@@ -223,7 +223,7 @@ BAD_INPUT = {
                         r'\(feedback_timeout 0.1 s\)')),
     'start away': (dict(robot_at=(0.0, 0.5)), _good,
                    (r'joint2 is at 0\.500000 rad, the trajectory starts at 0\.200000 rad '
-                    r'\(0\.300000 rad away, start_tolerance 0\.01 rad\)')),
+                    r'\(0\.300000 rad away\) \(start_tolerance 0\.01 rad\)')),
     'velocities size': (dict(), lambda: _with_points(ramp_trajectory(400), 'velocities', 9, 1),
                         r'points\[9\]\.velocities has 1 values, joint_names has 2'),
     'accelerations size': (dict(), lambda: _with_points(ramp_trajectory(400), 'accelerations',

@@ -149,9 +149,9 @@ def check_start(actual: npt.ArrayLike, expected: npt.ArrayLike, names: Sequence[
     far = np.flatnonzero(gap > tolerance)
     if far.size:
         parts = [f'{names[j]} is at {y[j]:.6f} rad, the trajectory starts at {r0[j]:.6f} rad '
-                 f'({gap[j]:.6f} rad away' for j in map(int, far)]
+                 f'({gap[j]:.6f} rad away)' for j in map(int, far)]
         message = ("the robot is not at the trajectory's start: " + '; '.join(parts)
-                   + f', start_tolerance {tolerance:g} rad)')
+                   + f' (start_tolerance {tolerance:g} rad)')
         raise StartStateError(message)
 
 

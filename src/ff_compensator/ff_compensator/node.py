@@ -268,6 +268,9 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         if self.busy():
             self._reject('a trajectory is being prepared or streamed; call ~/stop first')
             return
+        self.get_logger().info(f'taught_data received ({len(data)} bytes): preparing')
+        self._publish_status(DiagnosticStatus.OK, 'preparing',
+                             [('state', 'preparing'), ('bytes', str(len(data)))], topic='stream')
         worker = threading.Thread(target=self._prepare_and_start, args=(data, self.cfg),
                                   name='ff_prepare', daemon=True)
         self._worker = worker
