@@ -557,3 +557,29 @@ def test_on_stall_change_applies_to_the_next_trajectory(graph):
     assert comp.last_stats.complete
     assert values['on_stall'] == 'shift'        # the policy this stream ran with
     assert len(cell.got) == FAST.shape[0]
+
+
+@pytest.mark.parametrize('reliability', ['best_effort', 'reliable'])
+def test_feedback_from_best_effort_and_reliable_publishers(graph, reliability):
+    """joint_states from a best-effort publisher (many drivers) and from a reliable one
+    (a joint_state_broadcaster) both reach the compensator (its subscription is best
+    effort, which matches either)."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from ff_compensator.node import CompensatorNode
+
+    comp = graph.add(CompensatorNode(context=graph.context))
+    probe = graph.node('probe')
+    policy = (ReliabilityPolicy.BEST_EFFORT if reliability == 'best_effort'
+              else ReliabilityPolicy.RELIABLE)
+    pub = probe.create_publisher(JointState, 'joint_states',
+                                 QoSProfile(depth=10, reliability=policy))
+    wait_for(lambda: pub.get_subscription_count() >= 1, what='the match')
+
+    def heard() -> bool:
+        pub.publish(JointState(name=['joint1', 'joint2'], position=[0.1, 0.2]))
+        return not comp.feedback.unknown(['joint1', 'joint2'])
+
+    wait_for(heard, what=f'joint_states from a {reliability} publisher')
+    np.testing.assert_array_equal(comp.feedback.last(['joint2', 'joint1']), [0.2, 0.1])
