@@ -8,7 +8,7 @@ PYTHON ?= python3.11
 VENV := .venv
 WS := ros2_ws
 RUN := tools/with_env
-PKG_SOURCES := $(shell find src -type f \( -name '*.py' -o -name '*.xml' -o -name '*.cfg' -o -name '*.yaml' -o -path '*/resource/*' \) -not -path '*/__pycache__/*' 2>/dev/null)
+PKG_SOURCES := $(shell find src -type f \( -name '*.py' -o -name '*.xml' -o -name '*.cfg' -o -name '*.yaml' -o -path '*/resource/*' -o -name '*.msg' -o -name '*.action' -o -name CMakeLists.txt \) -not -path '*/__pycache__/*' 2>/dev/null)
 PYTEST_ARGS ?=
 
 PACKAGES := ff_common ff_compensator servo_sim trajectory_planner ff_bringup
@@ -20,11 +20,13 @@ all: demo
 
 setup: $(VENV)/.requirements.stamp
 
-$(VENV)/.requirements.stamp: requirements.txt tools/ros2
+$(VENV)/.requirements.stamp: requirements.txt tools/ros2 tools/repair_rosidl_wheels.py
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (Python 3.11 is required)" >&2; exit 1; }
 	@test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install --quiet --disable-pip-version-check --upgrade 'pip>=24'
 	$(VENV)/bin/python -m pip install --quiet --disable-pip-version-check -r requirements.txt
+	@# The message wheels' CMake exports name the include paths of the machine that built them.
+	$(VENV)/bin/python tools/repair_rosidl_wheels.py
 	@# ROS 2's CLI is not on PyPI: install the stand-in only where no real ros2 exists.
 	@if command -v ros2 >/dev/null 2>&1 && ! grep -qs 'ff_bringup ros2 stand-in' "$$(command -v ros2)"; then \
 	  echo "using the installed ros2 CLI: $$(command -v ros2)"; \
@@ -33,8 +35,19 @@ $(VENV)/.requirements.stamp: requirements.txt tools/ros2
 
 build: $(WS)/install/.build.stamp
 
+# src/control_msgs is built only where the venv's Python cannot already import control_msgs
+# without this workspace (a full ROS 2 install provides it); there it gets a COLCON_IGNORE
+# and any earlier build of it is removed, so the system's package is not shadowed.
+# CMake (ament_cmake, rosidl) finds the wheels' share/ trees and ament index in the venv prefix.
 $(WS)/install/.build.stamp: $(VENV)/.requirements.stamp $(PKG_SOURCES)
+	@pp=$$(tr ':' '\n' <<<"$${PYTHONPATH:-}" | grep -v "^$(CURDIR)/$(WS)/" | paste -sd: -); \
+	if PYTHONPATH="$$pp" $(VENV)/bin/python -c 'from control_msgs.action import FollowJointTrajectory' 2>/dev/null; then \
+	  echo "using the system's control_msgs; $(WS) does not build src/control_msgs"; \
+	  touch src/control_msgs/COLCON_IGNORE; rm -rf $(WS)/build/control_msgs $(WS)/install/control_msgs; \
+	else rm -f src/control_msgs/COLCON_IGNORE; fi
 	cd $(WS) && source ../$(VENV)/bin/activate && \
+	  export AMENT_PREFIX_PATH="$(CURDIR)/$(VENV)$${AMENT_PREFIX_PATH:+:$$AMENT_PREFIX_PATH}" && \
+	  export CMAKE_PREFIX_PATH="$(CURDIR)/$(VENV)$${CMAKE_PREFIX_PATH:+:$$CMAKE_PREFIX_PATH}" && \
 	  colcon --log-base log build --symlink-install --event-handlers console_direct- console_start_end-
 	@touch $@
 

@@ -1,0 +1,23 @@
+cmake_minimum_required(VERSION 3.16)
+project(control_msgs)
+
+# The upstream definitions (ros-controls/control_msgs, Jazzy) of the interfaces the
+# compensator serves; see package.xml. The Makefile builds this package only where the
+# system has no control_msgs (it writes a COLCON_IGNORE here otherwise).
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(action_msgs REQUIRED)
+find_package(builtin_interfaces REQUIRED)
+find_package(geometry_msgs REQUIRED)
+find_package(std_msgs REQUIRED)
+find_package(trajectory_msgs REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/JointComponentTolerance.msg"
+  "msg/JointTolerance.msg"
+  "action/FollowJointTrajectory.action"
+  DEPENDENCIES action_msgs builtin_interfaces geometry_msgs std_msgs trajectory_msgs
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()
