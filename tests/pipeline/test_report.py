@@ -6,6 +6,9 @@
 * A bag without a scenario still reports the joint-space numbers.
 * With the default discretization, mu_m has the lowest RMS error of the three
   poles of the paper's Table I (pure core, no bag).
+* The error-against-mu numbers (``error_vs_mu``) equal the core's compensate,
+  simulate and contouring distance, its marks the core's selections, and the
+  command writes its figure (issue 11, item 7).
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import json
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -249,3 +253,76 @@ def test_mu_m_has_lowest_rms_error_of_table1_poles_with_zoh():
         rms['contour_window'][mu], rms['sync_window'][mu] = win.contour_rms, win.sync_rms
     for metric, values in rms.items():
         assert min(values, key=values.get) == mu_m, (metric, values)
+
+
+# ---------------------------------------------------------------------------
+# error and peak against mu (issue 11, item 7)
+
+REFERENCE_MU_M = Path(__file__).resolve().parents[2] / 'bags' / 'reference' / 'zoh_mu_m'
+
+
+def test_polyline_distance_equals_contouring_distance():
+    """The report's KD-tree search finds the same distance to the path as the brute force
+    of ff_compensator.evaluation, on runs close to the path and far off it (saturated)."""
+    from ff_bringup.report import _Polyline
+    from ff_compensator.evaluation import contouring_distance
+
+    scenario = load_scenario(default_scenario_path())
+    r = plan(scenario).taught.positions
+    path = forward(r, scenario.geometry)
+    poly = _Polyline(path)
+    for mu, disc in ((-40.0, 'zoh'), (-165.0, 'tustin'), (-1500.0, 'zoh')):
+        u = compensate(r, mu, 150.0, 37.5, 0.002, discretization=disc)
+        y, _, _ = simulate(u, 37.5, 150.0, 0.002, 0.7)
+        points = forward(y, scenario.geometry)
+        np.testing.assert_allclose(poly.distance(points), contouring_distance(points, path),
+                                   rtol=1e-12, atol=1e-18, err_msg=f'{mu} {disc}')
+
+
+def test_error_vs_mu_equals_the_core():
+    """Grid points of ``error_vs_mu`` (an unsaturated and a saturated one) against compensate,
+    simulate (with saturation where the peak exceeds w_max) and cartesian_error; the marks
+    against the core's selections."""
+    from ff_bringup.report import error_vs_mu, recorded_config
+    from ff_compensator.optimal import select_pole_optimal
+    from ff_compensator.pole_selection import select_pole_exact
+
+    run = load_run(REFERENCE_MU_M)
+    cfg, _ = recorded_config(run)
+    r, kv, kp, period = run.taught, 150.0, 37.5, 0.002
+    mu_m = select_pole_for_trajectory(r, 0.7, kv, period).mu
+    data = error_vs_mu(run, cfg, w_max=0.7, mu_run=mu_m, mu_m=mu_m, points=12)
+    geometry = scenario_from_dict(yaml.safe_load(run.scenario_text)).geometry
+    assert len(data['mu']) == 12 and data['saturated'][0] and not data['saturated'][-1]
+    for i in (0, len(data['mu']) - 1):
+        mu = data['mu'][i]
+        u = compensate(r, mu, kv, kp, period, discretization='zoh')
+        _, _, w = simulate(u, kp, kv, period)
+        y, _, _ = simulate(u, kp, kv, period, 0.7 if data['saturated'][i] else None)
+        ce = cartesian_error(r, y, lambda q: forward(q, geometry))
+        assert data['peak'][i] == pytest.approx(float(np.max(np.abs(w))), rel=1e-12)
+        assert data['joint_rms'][i] == pytest.approx(float(np.sqrt(np.mean((r - y) ** 2))),
+                                                     rel=1e-9)
+        assert data['contour_rms'][i] == pytest.approx(ce.contour_rms, rel=1e-9)
+    marks = data['marks']
+    assert marks['mu_m']['mu'] == marks['run']['mu'] == mu_m
+    assert marks['exact']['mu'] == select_pole_exact(r, 0.7, kv, kp, period).mu
+    assert marks['optimal']['mu'] == select_pole_optimal(r, 0.7, kv, kp, period).mu
+    assert -230.0 < marks['optimal']['mu'] < -220.0          # issue 11: near -225 with zoh
+    assert marks['optimal']['joint_rms'] < marks['mu_m']['joint_rms'] / 10
+
+
+def test_cli_writes_the_error_figure(tmp_path, capsys):
+    """The report writes fig_error_vs_mu.png beside Figs. 8 and 9 and names it; report.json
+    carries ``error_vs_mu`` ('figures' stays Figs. 8 and 9)."""
+    from ff_bringup.report import FIG_ERROR_NAME
+
+    out = tmp_path / 'out'
+    assert main([str(REFERENCE_MU_M), '--out', str(out)]) == 0
+    data = (out / FIG_ERROR_NAME).read_bytes()
+    assert len(data) > 10_000 and data[:8] == PNG_MAGIC
+    assert f'figure: {out / FIG_ERROR_NAME}' in capsys.readouterr().out
+    numbers = json.loads((out / JSON_NAME).read_text())
+    assert numbers['figures'] == [str(out / FIG8_NAME), str(out / FIG9_NAME)]
+    assert len(numbers['error_vs_mu']['mu']) == 100
+    assert set(numbers['error_vs_mu']['marks']) == {'mu_m', 'exact', 'optimal', 'run'}

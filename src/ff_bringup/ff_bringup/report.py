@@ -1,4 +1,4 @@
-"""Report on one pipeline bag: the selection, the errors, and the paper's Figs. 8 and 9.
+"""Report on one pipeline bag: the selection, the errors, the paper's Figs. 8 and 9 and ours.
 
 ``ros2 run ff_bringup report BAG`` reads any bag of the pipeline (our demo, a
 replay, or a run recorded with Jazzy's own rosbag2 in a real cell), prints
@@ -12,8 +12,12 @@ bag:
   the exact simulated peak (max over joints) on the same grid (paper Fig. 8);
 * ``fig9_run.png``: w(t) with +-w_m, r(t) and y(t) of the joint that carries
   dr_m, and the Cartesian error over time with the window shaded (Fig. 9);
+* ``fig_error_vs_mu.png`` (beyond the paper, issue 11): the simulated joint
+  RMS error, contouring RMS and peak |w| of the implemented pipeline against
+  mu (log scale), with mu_m, the exact and the optimal selection's poles and
+  the run's own mu marked (:func:`error_vs_mu`, :func:`plot_error_vs_mu`);
 * ``report.txt`` (the printed text) and ``report.json``
-  (:func:`report_numbers`).
+  (:func:`report_numbers`; its ``figures`` lists Figs. 8 and 9).
 
 rosbag2 ignores extra files in a bag directory, so the bag stays playable.
 
@@ -42,32 +46,38 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ff_compensator.compensator import simulated_peak
+from ff_compensator.compensator import compensate, simulated_peak
 from ff_compensator.config import CompensatorConfig
 from ff_compensator.evaluation import cartesian_error
 from ff_compensator.pole_selection import (InfeasibleTrajectoryError, decay_horizon,
                                            peak_control_input, restrictive_joint)
 from ff_compensator.prepare import Prepared, prepare
-from ff_common.servo_model import check_gains, quantize, uniform_gain
+from ff_common.servo_model import check_gains, quantize, simulate, uniform_gain
 from ff_common.taught import TaughtData, max_differential_input
 
 from .bag import BagError
 from .cli import command_line, strip_ros_args
-from .run_data import (RunData, RunMetrics, deceleration_window, evaluate, forward_kinematics,
-                       load_run)
+from .run_data import (RunData, RunMetrics, _on_grid, deceleration_window, evaluate,
+                       forward_kinematics, load_run)
 
-__all__ = ['FIG8_NAME', 'FIG9_NAME', 'TEXT_NAME', 'JSON_NAME', 'recorded_config', 'run_pole',
-           'run_selection', 'report_numbers', 'format_text', 'fig8_curves', 'plot_fig8',
-           'plot_fig9', 'write_report', 'main']
+__all__ = ['FIG8_NAME', 'FIG9_NAME', 'FIG_ERROR_NAME', 'TEXT_NAME', 'JSON_NAME',
+           'recorded_config', 'run_pole', 'run_selection', 'report_numbers', 'format_text',
+           'fig8_curves', 'error_vs_mu', 'plot_fig8', 'plot_fig9', 'plot_error_vs_mu',
+           'write_report', 'main']
 
 FIG8_NAME = 'fig8_peak_vs_mu.png'
 FIG9_NAME = 'fig9_run.png'
+FIG_ERROR_NAME = 'fig_error_vs_mu.png'
 TEXT_NAME = 'report.txt'
 JSON_NAME = 'report.json'
 
 #: Poles on the Fig. 8 grid (the vectorized eq. (19) and the whole-array exact
 #: check take about 1 ms per pole on the reference run).
 _GRID_POINTS = 61
+
+#: Poles of the error-against-mu grid (log-spaced; about 30 ms each on the reference run,
+#: most of it the saturated simulation and the contouring distance).
+_ERROR_GRID_POINTS = 100
 
 _NO_SCENARIO = ('no scenario in this bag (recorded outside the demo?): '
                 'Cartesian errors need the arm geometry and are skipped')
@@ -281,7 +291,11 @@ def report_numbers(run: RunData, *, window: tuple[float, float] | None = None,
         |p_r - p_y|), ``contour_rms``, ``contour_max`` [m] (distance to the
         reference path), ``window`` [s], ``window_source``,
         ``window_contour_rms``, ``window_cartesian_rms`` [m], ``peak_w``
-        [rad/s] (recorded), ``saturated`` (samples per joint), ``notes``.
+        [rad/s] (recorded), ``saturated`` (samples per joint), ``notes``;
+        ``stream`` (:func:`stream_numbers`) for bags of a compensator that
+        counts its stalls; ``error_vs_mu`` (:func:`error_vs_mu`: the simulated
+        error and peak of the implemented pipeline on a mu grid, the selections'
+        poles marked) unless it cannot be computed (then a note says why).
         The Cartesian values are None when the bag has no scenario.
     """
     cfg, notes = recorded_config(run)
@@ -319,6 +333,11 @@ def report_numbers(run: RunData, *, window: tuple[float, float] | None = None,
     }
     if 'stalls' in run.stream:      # bags of a compensator that counts its stalls
         numbers['stream'] = stream_numbers(run.stream)
+    try:
+        numbers['error_vs_mu'] = error_vs_mu(run, cfg, w_max=metrics.w_max, mu_run=prep.mu,
+                                             mu_m=mu_m)
+    except ValueError as exc:       # e.g. per-joint gains that do not fit the joints
+        notes.append(f'error_vs_mu: not computed ({exc})')
     return numbers
 
 
@@ -356,9 +375,28 @@ def format_text(run: RunData, metrics: RunMetrics, numbers: dict[str, Any],
     lines.append(f'pole: mu {mu_txt}; paper criterion mu_m '
                  f'{"infeasible" if mu_m is None else f"{mu_m:.3f} 1/s"} '
                  f'(eq. 22, dr_m {numbers["dr_m"]:.4e} rad on {numbers["dr_m_joint"]})')
+    lines += _error_vs_mu_lines(numbers)
     lines += [f'note: {n}' for n in numbers['notes']]
     lines += [f'figure: {p}' for p in figures]
     return '\n'.join(lines)
+
+
+def _error_vs_mu_lines(numbers: dict[str, Any]) -> list[str]:
+    """The simulated error at the marked poles (``error_vs_mu``), one line each."""
+    data = numbers.get('error_vs_mu')
+    if data is None:
+        return []
+    lines = ['simulated on the nominal model (compensate + servo model, as the figure):']
+    rows = [(name, m) for name, m in data['marks'].items() if m['mu'] is not None]
+    rows.append(('uncompensated', data['uncompensated']))
+    for name, m in rows:
+        mu = 'u = r' if m['mu'] is None else f'mu {m["mu"]:9.3f}'
+        contour = ('' if m['contour_rms'] is None
+                   else f'  contouring RMS {m["contour_rms"] * 1e3:8.4f} mm')
+        lines.append(f'  {name:<13} {mu:>13}  joint RMS {m["joint_rms"] * 1e3:8.4f} mrad'
+                     f'{contour}  peak |w| {m["peak"]:.4f}'
+                     f'{" (saturates)" if m["saturated"] else ""}')
+    return lines
 
 
 # ---------------------------------------------------------------------------
@@ -589,15 +627,289 @@ def plot_fig9(run: RunData, metrics: RunMetrics, numbers: dict[str, Any], path: 
     return path
 
 
+# ---------------------------------------------------------------------------
+# error and peak against mu (beyond the paper: issue 11, item 7)
+
+class _Polyline:
+    """The reference path fk(r), for the exact distance of points to it, fast.
+
+    The same point-to-segment distance as
+    :func:`ff_compensator.evaluation.contouring_distance`, minimized over the
+    segments that can hold the nearest point only: a segment's points lie
+    within half its length of one of its ends, so the nearest segment of p has
+    an end within d_v + L/2 of p (d_v: distance to the nearest vertex, L: the
+    longest segment). A KD-tree finds those ends.
+    """
+
+    def __init__(self, path: NDArray[np.float64]) -> None:
+        from scipy.spatial import cKDTree
+
+        self.start = path[:-1]
+        self.seg = path[1:] - self.start
+        len2 = np.einsum('ij,ij->i', self.seg, self.seg)
+        self.inv = np.divide(1.0, len2, out=np.zeros_like(len2), where=len2 > 0.0)
+        self.reach = 0.5 * float(np.sqrt(np.max(len2)))
+        self.tree = cKDTree(path)
+
+    def distance(self, points: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Distance [m] of each point (P, 3) to the polyline."""
+        d_v, _ = self.tree.query(points)
+        radius = d_v * (1.0 + 1e-9) + self.reach * (1.0 + 1e-9) + 1e-12
+        near: Any = self.tree.query_ball_point(points, radius)     # one index list per point
+        counts = np.array([len(n) for n in near])
+        vertex = np.concatenate([np.asarray(n, dtype=np.int64) for n in near])
+        seg = np.stack([vertex - 1, vertex], axis=1).ravel()      # the two segments at a vertex
+        owner = np.repeat(np.arange(points.shape[0]), 2 * counts)
+        ok = (seg >= 0) & (seg < self.seg.shape[0])
+        s = np.clip(seg, 0, self.seg.shape[0] - 1)
+        rel = points[owner] - self.start[s]
+        t = np.clip(np.einsum('ik,ik->i', rel, self.seg[s]) * self.inv[s], 0.0, 1.0)
+        diff = rel - t[:, None] * self.seg[s]
+        d2 = np.where(ok, np.einsum('ik,ik->i', diff, diff), np.inf)
+        offsets = np.concatenate([[0], np.cumsum(2 * counts)[:-1]])
+        return np.asarray(np.sqrt(np.minimum.reduceat(d2, offsets)), dtype=np.float64)
+
+
+class _MuSimulation:
+    """The implemented pipeline at one pole: compensate with the recorded config, then the
+    nominal servo model at rest on r[0] (unsaturated while the peak is within w_max, else
+    saturated, as the drive would run it)."""
+
+    def __init__(self, run: RunData, cfg: CompensatorConfig, w_max: float) -> None:
+        self.cfg, self.w_max = cfg, w_max
+        self.r = quantize(run.taught, cfg.resolution)     # what the compensator works on
+        fk = forward_kinematics(run)
+        self.fk = fk
+        self.path = None if fk is None else _Polyline(np.asarray(fk(self.r), dtype=float))
+
+    def at(self, mu: float | None) -> dict[str, Any]:
+        """joint_rms [rad], contour_rms [m] (None without a scenario), peak [rad/s] (the
+        unsaturated simulated peak, max over joints), saturated (simulated with saturation).
+
+        ``mu`` None: the uncompensated loop (u = r).
+        """
+        cfg, r = self.cfg, self.r
+        u = r if mu is None else compensate(r, mu, cfg.kv, cfg.kp, cfg.period,
+                                            discretization=cfg.discretization,
+                                            check_finite=False)
+        y, _, w = simulate(u, cfg.kp, cfg.kv, cfg.period, initial_position=r[0],
+                           check_finite=False)
+        peak = float(np.max(np.abs(w)))
+        saturated = peak > self.w_max
+        if saturated:
+            y, _, _ = simulate(u, cfg.kp, cfg.kv, cfg.period, self.w_max,
+                               initial_position=r[0], check_finite=False)
+        contour = None
+        if self.path is not None and self.fk is not None:
+            c = self.path.distance(np.asarray(self.fk(y), dtype=float))
+            contour = float(np.sqrt(np.mean(c * c)))
+        return {'mu': None if mu is None else float(mu),
+                'joint_rms': float(np.sqrt(np.mean((r - y) ** 2))),
+                'contour_rms': contour, 'peak': peak, 'saturated': bool(saturated)}
+
+
+def _selection_marks(run: RunData, cfg: CompensatorConfig, mu_run: float | None,
+                     mu_m: float | None) -> dict[str, float | None]:
+    """The poles the figure marks: mu_m (paper), the exact and the optimal selection's
+    (nominal gains; the recorded objective and w_margin), the robust one when the run
+    was recorded with gain_uncertainty > 0, and the run's own mu."""
+    taught = _taught(run)
+    fk = forward_kinematics(run) if cfg.objective == 'contour_rms' else None
+    marks: dict[str, float | None] = {'mu_m': mu_m}
+    wanted: list[tuple[str, dict[str, Any]]] = [
+        ('exact', {'selection': 'exact'}),
+        ('optimal', {'selection': 'optimal', 'gain_uncertainty': 0.0})]
+    if cfg.gain_uncertainty > 0.0:
+        wanted.append(('robust', {'selection': 'optimal'}))
+    for name, values in wanted:
+        try:
+            marks[name] = prepare(taught, replace(cfg, pole=0.0, **values), fk=fk).mu
+        except ValueError:            # infeasible (InfeasibleTrajectoryError is one)
+            marks[name] = None
+    marks['run'] = mu_run
+    return marks
+
+
+def _mu_grid(cfg: CompensatorConfig, marks: dict[str, float | None],
+             points: int) -> NDArray[np.float64]:
+    """``points`` poles, log-spaced in |mu| over [-10 Kv, -Kv/4] (widened to every mark),
+    increasing."""
+    kv = np.atleast_1d(np.asarray(cfg.kv, dtype=float))
+    lo, hi = -10.0 * float(np.max(kv)), -0.25 * float(np.min(kv))
+    for mu in marks.values():
+        if mu is not None:
+            lo, hi = min(lo, 1.05 * mu), max(hi, 0.95 * mu)
+    grid: NDArray[np.float64] = -np.geomspace(-lo, -hi, points)
+    return grid
+
+
+def error_vs_mu(run: RunData, cfg: CompensatorConfig, *, w_max: float, mu_run: float | None,
+                mu_m: float | None, points: int = _ERROR_GRID_POINTS) -> dict[str, Any]:
+    """The simulated tracking error and peak |w| of the implemented pipeline against mu.
+
+    Parameters
+    ----------
+    run : RunData
+    cfg : CompensatorConfig
+        The recorded configuration (:func:`recorded_config`): gains, period,
+        discretization, resolution, objective, w_margin, gain_uncertainty.
+    w_max : float
+        The servo's limit [rad/s]: a pole whose unsaturated peak exceeds it is
+        simulated with saturation.
+    mu_run, mu_m : float or None
+        The run's pole and the paper's mu_m [1/s].
+    points : int
+        Poles of the grid.
+
+    Returns
+    -------
+    dict
+        ``mu`` [1/s] (increasing), ``joint_rms`` [rad] (sqrt of the mean of
+        (r - y)^2 over samples and joints), ``contour_rms`` [m] (None without a
+        scenario), ``peak`` [rad/s] (unsaturated simulated peak, max over
+        joints) and ``saturated`` (simulated with saturation) on the grid;
+        ``marks``: the same numbers at mu_m, the exact, the optimal (and the
+        robust) selection's pole and the run's mu (``mu`` None where there is
+        none); ``uncompensated``: the same for u = r; ``model``: what was
+        simulated.
+    """
+    sim = _MuSimulation(run, cfg, w_max)
+    marks = _selection_marks(run, cfg, mu_run, mu_m)
+    grid = [sim.at(float(m)) for m in _mu_grid(cfg, marks, points)]
+    curves: dict[str, Any] = {key: [g[key] for g in grid]
+                              for key in ('mu', 'joint_rms', 'contour_rms', 'peak', 'saturated')}
+    if sim.path is None:
+        curves['contour_rms'] = None
+    curves['marks'] = {name: (sim.at(mu) if mu is not None else {'mu': None})
+                       for name, mu in marks.items()}
+    curves['uncompensated'] = sim.at(None)
+    curves['discretization'] = cfg.discretization
+    curves['plant'] = _recorded_plant(run)
+    curves['model'] = (f'compensate with the recorded config ({cfg.discretization}), then the '
+                       f'nominal servo model (Kv {cfg.kv}, Kp {cfg.kp} 1/s) at rest on r[0]: '
+                       f'unsaturated where the peak is within w_max = {w_max:g} rad/s, '
+                       f'else saturated')
+    return curves
+
+
+def _recorded_plant(run: RunData) -> str | None:
+    """The servo's recorded plant options where they differ from the model, or None."""
+    servo = run.parameters.get('servo_sim', {})
+    parts = [f'{key} {servo[key]}' for key in ('plant_kv', 'plant_kp', 'coulomb_friction',
+                                                'viscous_friction')
+             if servo.get(key) not in (None, [], ())]
+    res = servo.get('feedback_resolution') or 0.0
+    if res:
+        parts.append(f'feedback_resolution {res:.4g} rad')
+    return ', '.join(parts) or None
+
+
+#: How the figure draws each marked pole: colour, line style, label.
+_MARK_STYLE = {
+    'mu_m': ('C2', ':', 'mu_m (paper, eq. 22)'),
+    'exact': ('C4', '-.', 'exact selection'),
+    'optimal': ('C1', '--', 'optimal selection'),
+    'robust': ('C5', '--', 'robust selection'),
+}
+
+
+def _shade_saturated(ax: Any, x: NDArray[np.float64], saturated: Sequence[bool]) -> None:
+    """Shade the poles whose run saturates (grid points simulated with saturation)."""
+    sat = np.asarray(saturated, dtype=bool)
+    edges = np.flatnonzero(np.diff(np.concatenate([[False], sat, [False]]).astype(int)))
+    for first, stop in zip(edges[::2], edges[1::2], strict=True):
+        lo, hi = x[max(first - 1, 0)], x[stop - 1]
+        ax.axvspan(min(lo, hi), max(lo, hi), color='C3', alpha=0.08, lw=0, zorder=0)
+
+
+def _error_panel(ax: Any, x: NDArray[np.float64], values: Sequence[float], scale: float,
+                 data: dict[str, Any], key: str, ylabel: str) -> None:
+    """One panel: a curve against -mu, the marked poles, the uncompensated level."""
+    ax.plot(x, np.asarray(values, dtype=float) * scale, color='C0', lw=1.5,
+            label='simulated, implemented pipeline')
+    un = data['uncompensated'][key]
+    if un is not None:
+        ax.axhline(un * scale, color='0.5', lw=0.8, ls='--',
+                   label=f'uncompensated (u = r): {un * scale:.3g}')
+    for name, mark in data['marks'].items():
+        if mark['mu'] is None or mark[key] is None:
+            continue
+        value = mark[key] * scale
+        if name == 'run':
+            ax.plot([-mark['mu']], [value], 's', color='k', ms=5,
+                    label=f'this run: mu = {mark["mu"]:.1f}, {value:.3g}')
+            continue
+        color, ls, label = _MARK_STYLE[name]
+        ax.axvline(-mark['mu'], color=color, lw=1.0, ls=ls)
+        ax.plot([-mark['mu']], [value], 'o', color=color, ms=4,
+                label=f'{label}: mu = {mark["mu"]:.1f}, {value:.3g}')
+    ax.set_xscale('log')
+    ax.set_yscale('log')
+    ax.set_ylabel(ylabel)
+    ax.grid(True, which='both', lw=0.3)
+    ax.legend(fontsize=6, loc='best')
+
+
+def plot_error_vs_mu(run: RunData, numbers: dict[str, Any], path: Path, *,
+                     command: str) -> Path:
+    """Write the simulated error and peak |w| against mu (``numbers['error_vs_mu']``), PNG.
+
+    Panels: joint RMS |r - y| [mrad], contouring RMS [mm] (with a scenario),
+    unsaturated simulated peak |w| [rad/s] with w_m; log scale in -mu; the
+    poles of mu_m, the exact and the optimal selection marked, and the run's
+    own; poles whose run saturates shaded.
+    """
+    from matplotlib.figure import Figure
+
+    data = numbers['error_vs_mu']
+    x = -np.asarray(data['mu'], dtype=float)
+    contour = data['contour_rms'] is not None
+    panels = 3 if contour else 2
+    fig = Figure(figsize=(7.5, 2.5 * panels + 0.7), dpi=120)
+    axes = fig.subplots(panels, 1, sharex=True)
+    _error_panel(axes[0], x, data['joint_rms'], 1e3, data, 'joint_rms',
+                 'joint RMS |r - y| [mrad]')
+    if contour:
+        _error_panel(axes[1], x, data['contour_rms'], 1e3, data, 'contour_rms',
+                     'contouring RMS [mm]')
+    ax = axes[-1]
+    ax.plot(x, data['peak'], color='C0', lw=1.5, label='simulated peak |w| (unsaturated)')
+    ax.axhline(numbers['w_max'], color='C3', lw=1.0, label=f'w_m = {numbers["w_max"]:g} rad/s')
+    for name, mark in data['marks'].items():
+        if mark['mu'] is not None:
+            color, ls, _ = _MARK_STYLE.get(name, ('k', '-', ''))
+            if name == 'run':
+                ax.plot([-mark['mu']], [mark['peak']], 's', color='k', ms=5)
+            else:
+                ax.axvline(-mark['mu'], color=color, lw=1.0, ls=ls)
+    ax.set_xscale('log')
+    ax.set_ylabel('peak |w| [rad/s]')
+    ax.set_xlabel('-mu [1/s] (log scale; shaded: the run saturates, simulated with saturation)')
+    ax.grid(True, which='both', lw=0.3)
+    ax.legend(fontsize=6, loc='upper left')
+    for a in axes:
+        _shade_saturated(a, x, data['saturated'])
+    mu = numbers['mu']
+    head = ('uncompensated run' if mu is None else
+            f'run mu = {mu:.2f} 1/s ({numbers["selection"]}, {numbers["discretization"]})')
+    plant = '' if data['plant'] is None else f'\nthe run\'s plant differed: {data["plant"]}'
+    fig.suptitle(f'Error and peak against mu: {run.path.name}: {head}\nsimulated on the '
+                 f'nominal model (Kv {numbers["kv"]}, Kp {numbers["kp"]} 1/s, '
+                 f'{data["discretization"]}){plant}', fontsize=8)
+    _footer(fig, command)
+    fig.tight_layout(rect=(0, 0.025, 1, 1))
+    fig.savefig(path, format='png')
+    return path
+
+
 def _grid_commands(run: RunData) -> NDArray[np.float64]:
-    """Recorded u on the taught grid (NaN where missing)."""
-    n = run.taught.shape[0]
-    out = np.full((n, len(run.joint_names)), np.nan)
-    t0 = run.commands.stamps[0]
-    idx = np.rint((run.commands.stamps - t0) / (run.period * 1e9)).astype(np.int64)
-    ok = (idx >= 0) & (idx < n)
-    out[idx[ok]] = run.commands.position[ok]
-    return out
+    """Recorded u on the taught grid (NaN where missing).
+
+    Mapped like y and w (:func:`ff_bringup.run_data.evaluate`): command M + n is taught
+    sample n (M: the approach), so a stream re-timed after a stall (its stamps moved on)
+    stays sample for sample, and the commands of a controlled stop are left out.
+    """
+    return _on_grid(run, run.commands, 'position')
 
 
 # ---------------------------------------------------------------------------
@@ -651,7 +963,11 @@ def write_report(bag: str | Path, *, out: str | Path | None = None, figures: boo
     if figures:
         written.append(plot_fig8(run, numbers, out_dir / FIG8_NAME, command=cmd))
         written.append(plot_fig9(run, metrics, numbers, out_dir / FIG9_NAME, command=cmd))
+    # 'figures' lists Figs. 8 and 9, as before; the error-against-mu figure is written
+    # beside them (named in the text) when the numbers have it.
     numbers['figures'] = [str(p) for p in written]
+    if figures and 'error_vs_mu' in numbers:
+        written.append(plot_error_vs_mu(run, numbers, out_dir / FIG_ERROR_NAME, command=cmd))
     text = format_text(run, metrics, numbers, written)
     (out_dir / TEXT_NAME).write_text(text.lstrip('\n') + '\n', encoding='utf-8')
     jpath = Path(json_path) if json_path is not None else out_dir / JSON_NAME
