@@ -2,18 +2,25 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    ff_pipeline.parameters: '{"ff_compensator": {"discretization": "zoh", "joint_names":
-      [], "kp": 37.5, "kv": 150.0, "mirror_topic": "", "mu_fastest": 0.0, "mu_slowest":
-      0.0, "p": 0.0001, "period": 0.002, "pole": 0.0, "qos_depth": 1000, "selection":
-      "none", "start": "on_taught_data", "start_delay": 0.5, "start_type_description_service":
-      true, "use_sim_time": false, "w_max": 0.7, "wait_for_subscribers": 2}, "servo_sim":
-      {"idle_timeout": 0.5, "kp": 37.5, "kv": 150.0, "mode": "lockstep", "period":
-      0.002, "qos_depth": 1000, "start_type_description_service": true, "use_sim_time":
-      false, "w_max": 0.7}, "trajectory_planner": {"frame_id": "base_link", "max_speed":
+    ff_pipeline.parameters: '{"ff_compensator": {"approach": false, "autostart": true,
+      "discretization": "zoh", "feedback_timeout": 0.1, "gain_uncertainty": 0.0, "joint_names":
+      [], "kp": 37.5, "kv": 150.0, "max_acceleration": 1.5, "max_samples": 300000,
+      "max_velocity": 1.0, "mirror_topic": "", "mu_fastest": 0.0, "mu_slowest": 0.0,
+      "objective": "joint_rms", "on_stall": "shift", "p": 0.0001, "path_tolerance":
+      [0.5], "period": 0.002, "pole": 0.0, "qos_depth": 1000, "resolution": 0.0, "selection":
+      "none", "stall_budget": 0.02, "start": "on_taught_data", "start_delay": 0.5,
+      "start_tolerance": 0.01, "start_type_description_service": true, "use_sim_time":
+      false, "w_margin": 0.0, "w_max": 0.7, "wait_for_subscribers": 2}, "servo_sim":
+      {"command_timeout": 2.0, "coulomb_friction": [], "feedback_resolution": 0.0,
+      "idle_timeout": 0.5, "initial_positions": [0.0, 0.8827841719615839, -1.8754889808102941],
+      "joint_names": ["joint1", "joint2", "joint3"], "kp": 37.5, "kv": 150.0, "mode":
+      "lockstep", "period": 0.002, "plant_kp": [], "plant_kv": [], "qos_depth": 1000,
+      "start_type_description_service": true, "use_sim_time": false, "viscous_friction":
+      [], "w_max": 0.7}, "trajectory_planner": {"frame_id": "base_link", "max_speed":
       0.0, "period": 0.0, "scenario": "", "start_type_description_service": true,
       "use_sim_time": false}}'
-    ff_pipeline.recorder: '{"counts": {"/control_input": 1782, "/diagnostics": 18,
-      "/joint_states": 1782, "/modified_taught_data": 1782, "/parameter_events": 0,
+    ff_pipeline.recorder: '{"counts": {"/control_input": 1782, "/diagnostics": 33,
+      "/joint_states": 5271, "/modified_taught_data": 1782, "/parameter_events": 0,
       "/reference_path": 1, "/taught_data": 1}, "tool": "ff_bringup record", "topics":
       ["/taught_data", "/reference_path", "/modified_taught_data", "/joint_states",
       "/control_input", "/diagnostics", "/parameter_events"]}'
@@ -48,22 +55,23 @@ rosbag2_bagfile_information:
       "n/a", "w_max [rad/s]": "0.7", "simulated peak |w| joint1 [rad/s]": "0.5105",
       "simulated peak |w| joint2 [rad/s]": "0.5845", "simulated peak |w| joint3 [rad/s]":
       "0.5117", "within limit (exact check)": "yes", "iterations": "0", "converged":
-      "yes", "compute time [ms]": "0.3"}'
+      "yes", "compute time [ms]": "0.7", "start state": "0.000000 rad from r[0] at
+      most (start_tolerance 0.01 rad)", "approach": "none"}'
   duration:
-    nanoseconds: 4216988869
+    nanoseconds: 10901017940
   files:
   - duration:
-      nanoseconds: 4216988869
-    message_count: 5366
+      nanoseconds: 10901017940
+    message_count: 8870
     path: uncompensated.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797069427453200719
-  message_count: 5366
+      nanoseconds_since_epoch: 1797081305825664369
+  message_count: 8870
   relative_file_paths:
   - uncompensated.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797069427453200719
+    nanoseconds_since_epoch: 1797081305825664369
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 0
@@ -85,14 +93,6 @@ rosbag2_bagfile_information:
           nsec: 854775807
           sec: 9223372036
         reliability: reliable
-      serialization_format: cdr
-      type: rcl_interfaces/msg/ParameterEvent
-      type_description_hash: 
-        RIHS01_043e627780fcad87a22d225bc2a037361dba713fca6a6b9f4b869a5aa0393204
-  - message_count: 1782
-    topic_metadata:
-      name: /modified_taught_data
-      offered_qos_profiles:
       - avoid_ros_namespace_conventions: false
         deadline:
           nsec: 854775807
@@ -109,10 +109,10 @@ rosbag2_bagfile_information:
           sec: 9223372036
         reliability: reliable
       serialization_format: cdr
-      type: sensor_msgs/msg/JointState
+      type: rcl_interfaces/msg/ParameterEvent
       type_description_hash: 
-        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 1782
+        RIHS01_043e627780fcad87a22d225bc2a037361dba713fca6a6b9f4b869a5aa0393204
+  - message_count: 5271
     topic_metadata:
       name: /joint_states
       offered_qos_profiles:
@@ -158,25 +158,10 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 18
+  - message_count: 33
     topic_metadata:
       name: /diagnostics
       offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 854775807
-          sec: 9223372036
-        depth: 0
-        durability: volatile
-        history: unknown
-        lifespan:
-          nsec: 854775807
-          sec: 9223372036
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 854775807
-          sec: 9223372036
-        reliability: reliable
       - avoid_ros_namespace_conventions: false
         deadline:
           nsec: 854775807
@@ -196,6 +181,29 @@ rosbag2_bagfile_information:
       type: diagnostic_msgs/msg/DiagnosticArray
       type_description_hash: 
         RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
+  - message_count: 1782
+    topic_metadata:
+      name: /modified_taught_data
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 0
+        durability: volatile
+        history: unknown
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: reliable
+      serialization_format: cdr
+      type: sensor_msgs/msg/JointState
+      type_description_hash: 
+        RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
   - message_count: 1
     topic_metadata:
       name: /taught_data

@@ -2,18 +2,25 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    ff_pipeline.parameters: '{"ff_compensator": {"discretization": "zoh", "joint_names":
-      [], "kp": 37.5, "kv": 150.0, "mirror_topic": "", "mu_fastest": 0.0, "mu_slowest":
-      0.0, "p": 0.0001, "period": 0.002, "pole": -1500.0, "qos_depth": 1000, "selection":
-      "paper", "start": "on_taught_data", "start_delay": 0.5, "start_type_description_service":
-      true, "use_sim_time": false, "w_max": 0.7, "wait_for_subscribers": 2}, "servo_sim":
-      {"idle_timeout": 0.5, "kp": 37.5, "kv": 150.0, "mode": "lockstep", "period":
-      0.002, "qos_depth": 1000, "start_type_description_service": true, "use_sim_time":
-      false, "w_max": 0.7}, "trajectory_planner": {"frame_id": "base_link", "max_speed":
+    ff_pipeline.parameters: '{"ff_compensator": {"approach": false, "autostart": true,
+      "discretization": "zoh", "feedback_timeout": 0.1, "gain_uncertainty": 0.0, "joint_names":
+      [], "kp": 37.5, "kv": 150.0, "max_acceleration": 1.5, "max_samples": 300000,
+      "max_velocity": 1.0, "mirror_topic": "", "mu_fastest": 0.0, "mu_slowest": 0.0,
+      "objective": "joint_rms", "on_stall": "shift", "p": 0.0001, "path_tolerance":
+      [0.5], "period": 0.002, "pole": -1500.0, "qos_depth": 1000, "resolution": 0.0,
+      "selection": "paper", "stall_budget": 0.02, "start": "on_taught_data", "start_delay":
+      0.5, "start_tolerance": 0.01, "start_type_description_service": true, "use_sim_time":
+      false, "w_margin": 0.0, "w_max": 0.7, "wait_for_subscribers": 2}, "servo_sim":
+      {"command_timeout": 2.0, "coulomb_friction": [], "feedback_resolution": 0.0,
+      "idle_timeout": 0.5, "initial_positions": [0.0, 0.8827841719615839, -1.8754889808102941],
+      "joint_names": ["joint1", "joint2", "joint3"], "kp": 37.5, "kv": 150.0, "mode":
+      "lockstep", "period": 0.002, "plant_kp": [], "plant_kv": [], "qos_depth": 1000,
+      "start_type_description_service": true, "use_sim_time": false, "viscous_friction":
+      [], "w_max": 0.7}, "trajectory_planner": {"frame_id": "base_link", "max_speed":
       0.0, "period": 0.0, "scenario": "", "start_type_description_service": true,
       "use_sim_time": false}}'
     ff_pipeline.recorder: '{"counts": {"/control_input": 1782, "/diagnostics": 27,
-      "/joint_states": 1782, "/modified_taught_data": 1782, "/parameter_events": 0,
+      "/joint_states": 3858, "/modified_taught_data": 1782, "/parameter_events": 0,
       "/reference_path": 1, "/taught_data": 1}, "tool": "ff_bringup record", "topics":
       ["/taught_data", "/reference_path", "/modified_taught_data", "/joint_states",
       "/control_input", "/diagnostics", "/parameter_events"]}'
@@ -48,22 +55,24 @@ rosbag2_bagfile_information:
       "predicted peak |w| [rad/s]": "15.9082", "w_max [rad/s]": "0.7", "simulated
       peak |w| joint1 [rad/s]": "1.9156", "simulated peak |w| joint2 [rad/s]": "1.6351",
       "simulated peak |w| joint3 [rad/s]": "1.6728", "within limit (exact check)":
-      "NO", "iterations": "0", "converged": "yes", "compute time [ms]": "0.5"}'
+      "NO", "iterations": "0", "converged": "yes", "compute time [ms]": "2.2", "start
+      state": "0.000000 rad from r[0] at most (start_tolerance 0.01 rad)", "approach":
+      "none"}'
   duration:
-    nanoseconds: 7013583396
+    nanoseconds: 8922921140
   files:
   - duration:
-      nanoseconds: 7013583396
-    message_count: 5375
+      nanoseconds: 8922921140
+    message_count: 7451
     path: zoh_mu-1500.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797069487002426453
-  message_count: 5375
+      nanoseconds_since_epoch: 1797081473538158907
+  message_count: 7451
   relative_file_paths:
   - zoh_mu-1500.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797069487002426453
+    nanoseconds_since_epoch: 1797081473538158907
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 0
@@ -85,11 +94,26 @@ rosbag2_bagfile_information:
           nsec: 854775807
           sec: 9223372036
         reliability: reliable
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 854775807
+          sec: 9223372036
+        depth: 0
+        durability: volatile
+        history: unknown
+        lifespan:
+          nsec: 854775807
+          sec: 9223372036
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 854775807
+          sec: 9223372036
+        reliability: reliable
       serialization_format: cdr
       type: rcl_interfaces/msg/ParameterEvent
       type_description_hash: 
         RIHS01_043e627780fcad87a22d225bc2a037361dba713fca6a6b9f4b869a5aa0393204
-  - message_count: 1782
+  - message_count: 3858
     topic_metadata:
       name: /joint_states
       offered_qos_profiles:
@@ -139,21 +163,6 @@ rosbag2_bagfile_information:
     topic_metadata:
       name: /diagnostics
       offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 854775807
-          sec: 9223372036
-        depth: 0
-        durability: volatile
-        history: unknown
-        lifespan:
-          nsec: 854775807
-          sec: 9223372036
-        liveliness: automatic
-        liveliness_lease_duration:
-          nsec: 854775807
-          sec: 9223372036
-        reliability: reliable
       - avoid_ros_namespace_conventions: false
         deadline:
           nsec: 854775807

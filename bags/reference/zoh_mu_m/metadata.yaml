@@ -2,18 +2,25 @@ rosbag2_bagfile_information:
   compression_format: ''
   compression_mode: ''
   custom_data:
-    ff_pipeline.parameters: '{"ff_compensator": {"discretization": "zoh", "joint_names":
-      [], "kp": 37.5, "kv": 150.0, "mirror_topic": "", "mu_fastest": 0.0, "mu_slowest":
-      0.0, "p": 0.0001, "period": 0.002, "pole": 0.0, "qos_depth": 1000, "selection":
-      "paper", "start": "on_taught_data", "start_delay": 0.5, "start_type_description_service":
-      true, "use_sim_time": false, "w_max": 0.7, "wait_for_subscribers": 2}, "servo_sim":
-      {"idle_timeout": 0.5, "kp": 37.5, "kv": 150.0, "mode": "lockstep", "period":
-      0.002, "qos_depth": 1000, "start_type_description_service": true, "use_sim_time":
-      false, "w_max": 0.7}, "trajectory_planner": {"frame_id": "base_link", "max_speed":
+    ff_pipeline.parameters: '{"ff_compensator": {"approach": false, "autostart": true,
+      "discretization": "zoh", "feedback_timeout": 0.1, "gain_uncertainty": 0.0, "joint_names":
+      [], "kp": 37.5, "kv": 150.0, "max_acceleration": 1.5, "max_samples": 300000,
+      "max_velocity": 1.0, "mirror_topic": "", "mu_fastest": 0.0, "mu_slowest": 0.0,
+      "objective": "joint_rms", "on_stall": "shift", "p": 0.0001, "path_tolerance":
+      [0.5], "period": 0.002, "pole": 0.0, "qos_depth": 1000, "resolution": 0.0, "selection":
+      "paper", "stall_budget": 0.02, "start": "on_taught_data", "start_delay": 0.5,
+      "start_tolerance": 0.01, "start_type_description_service": true, "use_sim_time":
+      false, "w_margin": 0.0, "w_max": 0.7, "wait_for_subscribers": 2}, "servo_sim":
+      {"command_timeout": 2.0, "coulomb_friction": [], "feedback_resolution": 0.0,
+      "idle_timeout": 0.5, "initial_positions": [0.0, 0.8827841719615839, -1.8754889808102941],
+      "joint_names": ["joint1", "joint2", "joint3"], "kp": 37.5, "kv": 150.0, "mode":
+      "lockstep", "period": 0.002, "plant_kp": [], "plant_kv": [], "qos_depth": 1000,
+      "start_type_description_service": true, "use_sim_time": false, "viscous_friction":
+      [], "w_max": 0.7}, "trajectory_planner": {"frame_id": "base_link", "max_speed":
       0.0, "period": 0.0, "scenario": "", "start_type_description_service": true,
       "use_sim_time": false}}'
-    ff_pipeline.recorder: '{"counts": {"/control_input": 1782, "/diagnostics": 30,
-      "/joint_states": 1782, "/modified_taught_data": 1782, "/parameter_events": 0,
+    ff_pipeline.recorder: '{"counts": {"/control_input": 1782, "/diagnostics": 27,
+      "/joint_states": 4201, "/modified_taught_data": 1782, "/parameter_events": 0,
       "/reference_path": 1, "/taught_data": 1}, "tool": "ff_bringup record", "topics":
       ["/taught_data", "/reference_path", "/modified_taught_data", "/joint_states",
       "/control_input", "/diagnostics", "/parameter_events"]}'
@@ -48,22 +55,23 @@ rosbag2_bagfile_information:
       "0.7000", "w_max [rad/s]": "0.7", "simulated peak |w| joint1 [rad/s]": "0.5235",
       "simulated peak |w| joint2 [rad/s]": "0.5917", "simulated peak |w| joint3 [rad/s]":
       "0.5219", "within limit (exact check)": "yes", "iterations": "6", "converged":
-      "yes", "compute time [ms]": "0.6"}'
+      "yes", "compute time [ms]": "0.8", "start state": "0.000000 rad from r[0] at
+      most (start_tolerance 0.01 rad)", "approach": "none"}'
   duration:
-    nanoseconds: 8225250319
+    nanoseconds: 8750672096
   files:
   - duration:
-      nanoseconds: 8225250319
-    message_count: 5378
+      nanoseconds: 8750672096
+    message_count: 7794
     path: zoh_mu_m.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797069454308166005
-  message_count: 5378
+      nanoseconds_since_epoch: 1797081386933387821
+  message_count: 7794
   relative_file_paths:
   - zoh_mu_m.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797069454308166005
+    nanoseconds_since_epoch: 1797081386933387821
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 0
@@ -104,7 +112,7 @@ rosbag2_bagfile_information:
       type: rcl_interfaces/msg/ParameterEvent
       type_description_hash: 
         RIHS01_043e627780fcad87a22d225bc2a037361dba713fca6a6b9f4b869a5aa0393204
-  - message_count: 1782
+  - message_count: 4201
     topic_metadata:
       name: /joint_states
       offered_qos_profiles:
@@ -150,7 +158,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/JointState
       type_description_hash: 
         RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-  - message_count: 30
+  - message_count: 27
     topic_metadata:
       name: /diagnostics
       offered_qos_profiles:
