@@ -56,12 +56,14 @@ def test_cli_recovers_reference_gains(positions_only, tmp_path, capsys):
     text = params.read_text(encoding='utf-8')
     loaded = yaml.safe_load(text)
     gains = loaded['ff_compensator']['ros__parameters']
-    assert set(gains) == {'kv', 'kp'}
-    assert gains['kv'] == pytest.approx(KV, rel=RTOL)
-    assert gains['kp'] == pytest.approx(KP, rel=RTOL)
-    assert 'means over the joints' in text
-    for name in ('joint1', 'joint2', 'joint3'):
-        assert f'#   {name}: kv = ' in text
+    assert set(gains) == {'joint_names', 'kv', 'kp'}
+    assert gains['joint_names'] == ['joint1', 'joint2', 'joint3']
+    assert gains['kv'] == pytest.approx([KV] * 3, rel=RTOL)
+    assert gains['kp'] == pytest.approx([KP] * 3, rel=RTOL)
+    from ff_compensator.config import CompensatorConfig, validate   # the node takes it as is
+    cfg = validate(CompensatorConfig(joint_names=tuple(gains['joint_names']),
+                                     kv=tuple(gains['kv']), kp=tuple(gains['kp'])))
+    assert cfg.gains(3)[0] == pytest.approx([KV] * 3, rel=RTOL)
 
 
 @pytest.mark.parametrize(('bag', 'positions_only'), [(BAG, False), (BAG, True),
@@ -108,10 +110,10 @@ def test_unwritable_params_exits_2(tmp_path, capsys):
     assert err.count('\n') == 1 and err.startswith('error: cannot write')
 
 
-def test_help_mentions_the_single_gain_pair():
+def test_help_describes_the_parameters_file():
     proc = subprocess.run([executable('ff_bringup', 'identify'), '--help'],
                           capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 0
     text = ' '.join(proc.stdout.split())
-    assert 'ONE kv and ONE kp' in text and 'means over the' in text
+    assert 'one kv and one kp per joint' in text
     assert 'ros2 run ff_bringup identify' in text

@@ -34,7 +34,8 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument('--output', default=None,
                         help='bag directory to create (default: $FF_BAGS_DIR or ./bags, '
                              '/demo_<UTC time>)')
-    parser.add_argument('--selection', choices=('paper', 'exact', 'none'), default='paper',
+    parser.add_argument('--selection', choices=('paper', 'exact', 'optimal', 'none'),
+                        default='paper',
                         help='pole selection of the compensator (default: paper)')
     parser.add_argument('--discretization', choices=('zoh', 'tustin'), default='zoh',
                         help='discretization of F(s) (default: zoh)')

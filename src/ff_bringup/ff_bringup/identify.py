@@ -8,9 +8,9 @@ prints a table: joint, Kv and Kp with their 95 % confidence half-widths, the
 RMS output error of the identified model [rad] and the samples used.
 
 With ``--write-params FILE`` it writes a ROS 2 parameters file for the
-compensator. The compensator takes ONE kv and ONE kp for all joints today,
-so the file sets the means over the identified joints and lists the per-joint
-values in a comment.
+compensator: ``joint_names`` and one ``kv`` and one ``kp`` per joint, in that
+order (the compensator takes per-joint gains; one common pole is then set by
+the most restrictive joint).
 
 The estimator follows what the bag holds: with w and y' recorded (every run
 of this pipeline) Kp comes from ``w = Kp (u - y)`` on unsaturated samples and
@@ -133,17 +133,17 @@ def format_table(bag: str, names: Sequence[str], est: GainEstimate, period: floa
 
 
 def params_yaml(bag: str, names: Sequence[str], est: GainEstimate) -> str:
-    """ROS 2 parameters file for ff_compensator: the mean kv and kp over the joints."""
-    per_joint = '\n'.join(f'#   {name}: kv = {float(est.kv[j])!r}, kp = {float(est.kp[j])!r}'
-                          for j, name in enumerate(names))
+    """ROS 2 parameters file for ff_compensator: joint_names and kv, kp per joint."""
+    def listed(values: Sequence[float]) -> str:
+        return '[' + ', '.join(repr(float(v)) for v in values) + ']'
+
     return (f'# Servo gains identified from {bag} by `ros2 run ff_bringup identify`\n'
-            f'# (method {est.method}). ff_compensator takes one kv and one kp for all\n'
-            f'# joints: these are the means over the joints. Per joint:\n'
-            f'{per_joint}\n'
+            f'# (method {est.method}), one kv and one kp per joint in joint_names order.\n'
             f'ff_compensator:\n'
             f'  ros__parameters:\n'
-            f'    kv: {float(np.mean(est.kv))!r}\n'
-            f'    kp: {float(np.mean(est.kp))!r}\n')
+            f'    joint_names: [{", ".join(names)}]\n'
+            f'    kv: {listed(est.kv)}\n'
+            f'    kp: {listed(est.kp)}\n')
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -157,9 +157,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--joints', nargs='+', default=None, metavar='J',
                    help='joints to identify, by name (default: every joint of the bag)')
     p.add_argument('--write-params', type=Path, default=None, metavar='FILE',
-                   help='write a ROS 2 parameters YAML for ff_compensator. The compensator '
-                        'takes ONE kv and ONE kp today: the file sets the means over the '
-                        'identified joints and lists the per-joint values in a comment')
+                   help='write a ROS 2 parameters YAML for ff_compensator: joint_names and '
+                        'one kv and one kp per joint, in that order')
     p.add_argument('--positions-only', action='store_true',
                    help='ignore the recorded control input and velocities: identify from '
                         'the commands and positions alone')
