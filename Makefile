@@ -71,6 +71,8 @@ bench: build
 	$(RUN) python bench/bench_stop.py
 	$(RUN) python bench/bench_stall.py
 	$(RUN) python bench/bench_cdr.py
+	$(RUN) python bench/bench_selection.py
+	$(RUN) python bench/bench_startup.py
 
 table1: build
 	$(RUN) ros2 run ff_bringup table1
