@@ -134,7 +134,7 @@ def format_table(bag: str, names: Sequence[str], est: GainEstimate, period: floa
 
 def params_yaml(bag: str, names: Sequence[str], est: GainEstimate) -> str:
     """ROS 2 parameters file for ff_compensator: joint_names and kv, kp per joint."""
-    def listed(values: Sequence[float]) -> str:
+    def listed(values: NDArray[np.float64]) -> str:
         return '[' + ', '.join(repr(float(v)) for v in values) + ']'
 
     return (f'# Servo gains identified from {bag} by `ros2 run ff_bringup identify`\n'
