@@ -256,49 +256,14 @@ def at_rest_tail(positions: np.ndarray, samples: int = 20) -> bool:
 
 
 # -- a serialized JointTrajectory built with numpy ------------------------------------------
-def _align(offset: int, size: int) -> int:
-    return (offset + size - 1) // size * size
-
-
 def joint_trajectory_cdr(positions: np.ndarray, period: float = T,
                          names: Sequence[str] = NAMES) -> bytes:
-    """The CDR bytes (XCDR1, little endian) of a JointTrajectory with one point per row of
-    ``positions`` (N, J) at time_from_start n * period, positions only; what
-    rclpy.serialization.serialize_message gives for tests/ros_helpers.trajectory_msg."""
-    n, j = positions.shape
-    head = bytearray()
+    """The CDR bytes of a JointTrajectory with one point per row of ``positions`` (N, J)
+    at time_from_start n * period, positions only (what tests/ros_helpers.trajectory_msg
+    serializes to), built with the pipeline's own encoder, ff_common.cdr."""
+    from ff_common.cdr import encode_joint_trajectory
 
-    def put(fmt_bytes: bytes, size: int) -> None:
-        head.extend(b'\0' * (_align(len(head), size) - len(head)))
-        head.extend(fmt_bytes)
+    times_ns = np.arange(positions.shape[0], dtype=np.int64) * round(period * 1e9)
+    return encode_joint_trajectory(list(names), positions, times_ns)
 
-    def u32(v: int) -> None:
-        put(int(v).to_bytes(4, 'little'), 4)
 
-    u32(0)
-    u32(0)                                    # header.stamp
-    u32(1)
-    head.extend(b'\0')                        # frame_id ''
-    u32(len(names))
-    for name in names:
-        raw = name.encode() + b'\0'
-        u32(len(raw))
-        head.extend(raw)
-    u32(n)
-    step = round(period * 1e9)
-    ns = np.arange(n, dtype=np.int64) * step
-    sec, nsec = ns // 1_000_000_000, ns % 1_000_000_000
-    # Each point: uint32 count, pad to 8, J doubles, 3 empty sequences, int32 sec, uint32 ns.
-    first_pad = (_align(len(head) + 4, 8) - (len(head) + 4))
-    stride = 4 + 8 * j + 12 + 8                 # once a point starts at 4 mod 8: no padding
-    body = np.zeros((n, stride), dtype=np.uint8)
-    body[:, 0:4].view('<u4')[:, 0] = j
-    body[:, 4:4 + 8 * j].view('<f8')[:] = positions
-    body[:, 4 + 8 * j + 12:4 + 8 * j + 16].view('<i4')[:, 0] = sec
-    body[:, 4 + 8 * j + 16:4 + 8 * j + 20].view('<u4')[:, 0] = nsec
-    if first_pad:                               # the first point starts at 0 mod 8
-        first = np.concatenate([body[0, :4], np.zeros(first_pad, np.uint8), body[0, 4:]])
-        payload = first.tobytes() + body[1:].tobytes()
-    else:
-        payload = body.tobytes()
-    return b'\x00\x01\x00\x00' + bytes(head) + payload
