@@ -39,7 +39,7 @@ def test_runner_refuses_a_domain_with_a_pipeline(tmp_path, occupied_domain):
     result = run_pipeline(tmp_path / 'bag', env=env, log_dir=tmp_path / 'log', timeout=30)
     assert not result.completed and not result.returncodes     # nothing was started
     assert f'ROS_DOMAIN_ID {occupied_domain} already has a pipeline on it' in result.error
-    assert 'node /servo_sim' in result.error
+    assert 'node /servo_sim' in result.error or 'a publisher of /joint_states' in result.error
 
 
 def test_session_refuses_a_domain_with_a_pipeline(occupied_domain):

@@ -153,18 +153,22 @@ class _Monitor:
     def foreign_pipeline(self, seconds: float = DISCOVERY_WINDOW) -> list[str]:
         """Pipeline nodes, and publishers of pipeline topics, already on this domain.
 
-        Discovery is given up to ``seconds``; the answer comes as soon as one is seen.
+        Discovery is given up to ``seconds``; the answer comes soon after one is seen
+        (node names are announced later than endpoints: 0.5 s more to name them).
         """
         end = time.monotonic() + seconds
-        while True:
-            found = [f'node {ns.rstrip("/")}/{name}'
-                     for name, ns in self.node.get_node_names_and_namespaces()
-                     if name in PIPELINE_NODES]
-            found += [f'a publisher of {topic}' for topic in PIPELINE_TOPICS
-                      if self.node.count_publishers(topic)]
-            if found or time.monotonic() >= end:
-                return found
+        while not self._seen() and time.monotonic() < end:
             self.spin_for(0.1)
+        if self._seen():
+            self.spin_for(0.5)
+        return self._seen()
+
+    def _seen(self) -> list[str]:
+        found = [f'node {ns.rstrip("/")}/{name}'
+                 for name, ns in self.node.get_node_names_and_namespaces()
+                 if name in PIPELINE_NODES]
+        return found + [f'a publisher of {topic}' for topic in PIPELINE_TOPICS
+                        if self.node.count_publishers(topic)]
 
     def wait_for_subscribers(self, counts: Mapping[str, int], timeout: float) -> str:
         """Spin until each topic has its count of subscribers; '' or an error message."""
