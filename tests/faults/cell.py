@@ -39,9 +39,9 @@ KP, KV, W_MAX, T = 37.5, 150.0, 0.7, 0.002
 #: The compensator's default max_acceleration [rad/s^2] (controlled stop).
 MAX_ACCELERATION = 1.5
 NAMES = ('joint1', 'joint2')
-STREAM = 'ff_compensator: stream'
-SELECTION = 'ff_compensator: selection'
-DRIVE = 'servo_sim: drive'
+STREAM = '/ff_compensator: stream'
+SELECTION = '/ff_compensator: selection'
+DRIVE = '/servo_sim: drive'
 #: Deep and reliable: the probe must not lose a sample of a 2 ms stream.
 RECORD_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
 ERROR = 2

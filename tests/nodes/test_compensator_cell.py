@@ -68,7 +68,7 @@ class Cell:
         return future.result()
 
     def statuses(self, topic: str) -> list[DiagnosticStatus]:
-        return [d for d in list(self.diags) if d.name == f'ff_compensator: {topic}']
+        return [d for d in list(self.diags) if d.name == f'/ff_compensator: {topic}']
 
     def wait_status(self, topic: str, level: bytes, pattern: str = '',
                     timeout: float = 10.0) -> DiagnosticStatus:
@@ -583,3 +583,20 @@ def test_feedback_from_best_effort_and_reliable_publishers(graph, reliability):
 
     wait_for(heard, what=f'joint_states from a {reliability} publisher')
     np.testing.assert_array_equal(comp.feedback.last(['joint2', 'joint1']), [0.2, 0.1])
+
+
+def test_diagnostics_carry_the_fully_qualified_node_name(graph):
+    """Two compensators in namespaces stay apart on /diagnostics (issue 12)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from ff_compensator.node import CompensatorNode
+
+    graph.add(CompensatorNode(context=graph.context, namespace='cell1'))
+    graph.add(CompensatorNode(context=graph.context, namespace='cell2'))
+    probe = graph.node('probe')
+    names: set[str] = set()
+    probe.create_subscription(DiagnosticArray, '/diagnostics',
+                              lambda m: names.update(s.name for s in m.status), 50)
+    wait_for(lambda: {'/cell1/ff_compensator: stream',
+                      '/cell2/ff_compensator: stream'} <= names, timeout=10,
+             what='both streams on /diagnostics')

@@ -57,7 +57,7 @@ class Cell:
 
     def _on_diag(self, msg):
         self.diags += [(time.monotonic(), s) for s in msg.status
-                       if s.name == 'servo_sim: drive']
+                       if s.name == '/servo_sim: drive']
 
     def send(self, position, names=NAMES, n=0):
         msg = JointState(name=list(names), position=[float(v) for v in position])

@@ -143,9 +143,10 @@ class _Monitor:
     def _on_diag(self, msg: Any) -> None:
         for status in msg.status:
             values = {kv.key: kv.value for kv in status.values}
-            if status.name == 'ff_compensator: stream':
+            name = status.name.rsplit('/', 1)[-1]      # '<namespace>/<node>: <task>'
+            if name == 'ff_compensator: stream':
                 self.stream = values
-            elif status.name == 'servo_sim: drive':
+            elif name == 'servo_sim: drive':
                 self.answered = int(values.get('commands', values.get('steps', 0)))
             if status.level == self._error_level and 'rejected' in status.message:
                 self.errors.append(status.message)

@@ -189,8 +189,8 @@ def stream_status(diagnostics: list[Any], node: str = 'ff_compensator') -> dict[
     name = f'{node}: stream'
     last: dict[str, str] = {}
     for arr in diagnostics:
-        for status in arr.status:
-            if status.name == name:
+        for status in arr.status:   # '/ns/node: stream' (or 'node: stream' in older bags)
+            if status.name.rsplit('/', 1)[-1] == name:
                 last = {kv.key: kv.value for kv in status.values}
     return last
 

@@ -120,10 +120,12 @@ def ns_from_stamp(stamp: Any) -> int:
 
 def diagnostic_array(node: Node, level: bytes, topic: str, message: str,
                      rows: Iterable[tuple[str, str]]) -> DiagnosticArray:
-    """One DiagnosticStatus named ``'<node>: <topic>'`` with ``rows`` as key/value pairs,
+    """One DiagnosticStatus named ``'<fully qualified node name>: <topic>'`` (e.g.
+    ``'/cell1/ff_compensator: stream'``) with ``rows`` as key/value pairs,
     stamped now, ready for /diagnostics."""
-    status = DiagnosticStatus(level=level, name=f'{node.get_name()}: {topic}', message=message,
-                              hardware_id=node.get_name(),
+    fqn = node.get_fully_qualified_name()     # pairs in namespaces stay apart
+    status = DiagnosticStatus(level=level, name=f'{fqn}: {topic}', message=message,
+                              hardware_id=fqn,
                               values=[KeyValue(key=k, value=v) for k, v in rows])
     arr = DiagnosticArray(status=[status])
     arr.header.stamp = node.get_clock().now().to_msg()
