@@ -978,8 +978,9 @@ def write_report(bag: str | Path, *, out: str | Path | None = None, figures: boo
 def _parse(argv: Sequence[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog='ros2 run ff_bringup report',
-        description='Report on a pipeline bag: selection summary, errors, and PNG figures '
-                    '(the paper\'s Figs. 8 and 9) written next to the bag. No ROS graph needed.')
+        description='Report on a pipeline bag: selection summary, errors, stream stalls, and '
+                    'PNG figures (the paper\'s Figs. 8 and 9, and the simulated error and peak '
+                    'against mu) written next to the bag. No ROS graph needed.')
     parser.add_argument('bag', help='bag directory (metadata.yaml + .mcap)')
     parser.add_argument('--out', default=None,
                         help='directory for figures, report.txt and report.json '
