@@ -16,6 +16,7 @@ from functools import partial
 import numpy as np
 import pytest
 from ff_common.cdr import decode_joint_trajectory, encode_joint_trajectory, encode_path
+from test_cdr import random_bits
 
 try:
     from geometry_msgs.msg import PoseStamped
@@ -31,11 +32,6 @@ NS = 1_000_000_000
 FIELDS = ('positions', 'velocities', 'accelerations', 'effort')
 #: NaNs with payloads (quiet, signalling, negative), +-inf, +-0.0, the smallest
 #: subnormal, the largest finite double.
-SPECIAL_BITS = np.array([0x7FF8000000000000, 0x7FF0000000000001, 0xFFF8000000000123,
-                         0x7FF0000000000000, 0xFFF0000000000000, 0x8000000000000000, 0,
-                         1, 0x7FEFFFFFFFFFFFFF], dtype=np.uint64)
-
-
 @dataclass
 class Case:
     """A JointTrajectory as encode_joint_trajectory's arguments; fields[f] is (N, J) or None."""
@@ -59,14 +55,7 @@ class Case:
 
 def random_doubles(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
     """float64 values with random bit patterns and the special ones mixed in."""
-    bits = rng.standard_normal(shape).view(np.uint64)
-    flat = bits.reshape(-1)
-    if flat.size:
-        k = rng.integers(0, flat.size, size=min(flat.size, 16))
-        flat[k] = rng.integers(0, 2**64, size=k.size, dtype=np.uint64)
-        k = rng.integers(0, flat.size, size=min(flat.size, len(SPECIAL_BITS)))
-        flat[k] = SPECIAL_BITS[:k.size]
-    return bits.view(np.float64)
+    return random_bits(rng, shape).view(np.float64)
 
 
 def random_case(rng: np.random.Generator, n_joints: int, n_points: int,
@@ -86,37 +75,46 @@ def random_case(rng: np.random.Generator, n_joints: int, n_points: int,
                 frame_id=''.join(rng.choice(list(letters), size=int(rng.integers(0, 12)))))
 
 
-def reference_encode(case: Case, pad: int) -> bytes:
-    """Per-element XCDR1 little-endian encoder, padding bytes = ``pad``."""
-    out = bytearray(b'\x00\x01\x00\x00')
+class ReferenceWriter:
+    """Per-element XCDR1 little-endian writer; padding bytes = ``pad``."""
 
-    def align(size: int) -> None:
-        out.extend(bytes([pad]) * (-(len(out) - 4) % size))
+    def __init__(self, pad: int) -> None:
+        self.pad = pad
+        self.out = bytearray(b'\x00\x01\x00\x00')
 
-    def put(fmt: str, *values) -> None:
-        align(struct.calcsize(fmt[0]))
-        out.extend(struct.pack('<' + fmt, *values))
+    def align(self, size: int) -> None:
+        self.out.extend(bytes([self.pad]) * (-(len(self.out) - 4) % size))
 
-    def string(s: str) -> None:
+    def put(self, fmt: str, *values) -> None:
+        self.align(struct.calcsize(fmt[0]))
+        self.out.extend(struct.pack('<' + fmt, *values))
+
+    def string(self, s: str) -> None:
         raw = s.encode()
-        put('I', len(raw) + 1)
-        out.extend(raw + b'\0')
+        self.put('I', len(raw) + 1)
+        self.out.extend(raw + b'\0')
 
-    put('iI', *divmod(case.stamp_ns, NS))
-    string(case.frame_id)
-    put('I', len(case.names))
+    def doubles(self, values: np.ndarray) -> None:
+        self.align(8)
+        self.out.extend(values.astype('<f8').tobytes())
+
+
+def reference_encode(case: Case, pad: int) -> bytes:
+    """Per-element XCDR1 little-endian encoder of a JointTrajectory, padding bytes = ``pad``."""
+    w = ReferenceWriter(pad)
+    w.put('iI', *divmod(case.stamp_ns, NS))
+    w.string(case.frame_id)
+    w.put('I', len(case.names))
     for name in case.names:
-        string(name)
-    put('I', len(case.times_ns))
+        w.string(name)
+    w.put('I', len(case.times_ns))
     for i, t in enumerate(case.times_ns.tolist()):
         for values in case.fields:
-            row = b'' if values is None else values[i].astype('<f8').tobytes()
-            put('I', len(row) // 8)
-            if row:
-                align(8)
-                out.extend(row)
-        put('iI', *divmod(t, NS))
-    return bytes(out)
+            w.put('I', 0 if values is None else values.shape[1])
+            if values is not None and values.shape[1]:
+                w.doubles(values[i])
+        w.put('iI', *divmod(t, NS))
+    return bytes(w.out)
 
 
 def padding_mask(reference) -> np.ndarray:
@@ -276,28 +274,18 @@ def test_bad_inputs_raise(kwargs, message):
 # --------------------------------------------------------------------------- Path
 
 def reference_path(xyz, xyzw, stamps, stamp_ns, frame_id, pad) -> bytes:
-    out = bytearray(b'\x00\x01\x00\x00')
-
-    def align(size: int) -> None:
-        out.extend(bytes([pad]) * (-(len(out) - 4) % size))
-
-    def put(fmt: str, *values) -> None:
-        align(struct.calcsize(fmt[0]))
-        out.extend(struct.pack('<' + fmt, *values))
+    w = ReferenceWriter(pad)
 
     def header(ns: int) -> None:
-        put('iI', *divmod(ns, NS))
-        raw = frame_id.encode()
-        put('I', len(raw) + 1)
-        out.extend(raw + b'\0')
+        w.put('iI', *divmod(ns, NS))
+        w.string(frame_id)
 
     header(stamp_ns)
-    put('I', len(stamps))
+    w.put('I', len(stamps))
     for i, ns in enumerate(stamps.tolist()):
         header(ns)
-        align(8)
-        out.extend(np.concatenate([xyz[i], xyzw[i]]).astype('<f8').tobytes())
-    return bytes(out)
+        w.doubles(np.concatenate([xyz[i], xyzw[i]]))
+    return bytes(w.out)
 
 
 @needs_rclpy
