@@ -287,7 +287,8 @@ def _stream_through(node: Path, env: dict[str, str], log_path: Path, graph, r):
     got: list[JointState] = []
     with log_path.open('w') as log:
         proc = subprocess.Popen(
-            [str(node), '--ros-args', '-p', 'wait_for_subscribers:=1', '-p', 'start_delay:=0.1'],
+            [str(node), '--ros-args', '-p', 'wait_for_subscribers:=1', '-p', 'start_delay:=0.1',
+             '-p', 'feedback_timeout:=1.0'],      # the probe's robot shares a loaded executor
             env=env, cwd=log_path.parent, stdout=log, stderr=subprocess.STDOUT)
         try:
             def wait(predicate, what: str, timeout: float = 20.0) -> None:
@@ -298,7 +299,7 @@ def _stream_through(node: Path, env: dict[str, str], log_path: Path, graph, r):
                     time.sleep(0.02)
 
             probe = graph.node('probe')
-            FakeRobot(probe, positions=r[0])        # the cell's joint_states: at rest on r[0]
+            robot = FakeRobot(probe, positions=r[0])   # the cell's joint_states: at rest on r[0]
             probe.create_subscription(JointState, 'modified_taught_data', got.append,
                                       QoSProfile(depth=1000,
                                                  reliability=ReliabilityPolicy.RELIABLE))
@@ -306,6 +307,12 @@ def _stream_through(node: Path, env: dict[str, str], log_path: Path, graph, r):
             wait(lambda: pub.get_subscription_count() >= 1, 'node never subscribed to taught_data')
             wait(lambda: probe.count_publishers('modified_taught_data') >= 1,
                  'node never advertised modified_taught_data')
+            # The node rejects a trajectory while it has not heard the robot (the cell
+            # contract), and discovery can match joint_states after taught_data: wait for
+            # that match too, then for a few of the robot's 10 ms messages to arrive.
+            wait(lambda: robot.pub.get_subscription_count() >= 1,
+                 'node never subscribed to joint_states')
+            time.sleep(0.3)
             pub.publish(trajectory_msg(r))
             wait(lambda: len(got) >= len(r), 'the whole stream did not arrive')
         finally:

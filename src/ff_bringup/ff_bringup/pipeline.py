@@ -102,9 +102,11 @@ READY_SUBSCRIBERS = {'/modified_taught_data': 2, '/joint_states': 1, '/control_i
 #: What marks a pipeline on a domain: its nodes, or publishers of its topics.
 PIPELINE_NODES = ('ff_compensator', 'servo_sim', 'trajectory_planner', 'recorder')
 PIPELINE_TOPICS = ('/taught_data', '/modified_taught_data', '/joint_states', '/control_input')
-#: How long discovery is given to show a pipeline already on the domain [s] (Fast DDS on
-#: a loaded 2-core machine has been seen to need more than a second).
-DISCOVERY_WINDOW = 2.0
+#: How long discovery is given to show a pipeline already on the domain [s]. A new Fast
+#: DDS participant usually finds its peers in 0.15 s, but when its first announcements
+#: are missed it waits for the peers' periodic one, sent every 3 s: measured here, 1 new
+#: participant in 3 took 1.5-2.9 s. 4 s covers one full period with a margin.
+DISCOVERY_WINDOW = 4.0
 
 
 class _Monitor:
