@@ -49,7 +49,8 @@ import numpy.typing as npt
 from numpy.typing import NDArray
 
 __all__ = ['CdrError', 'CdrLayoutError', 'DecodedTrajectory', 'peek_point_count',
-           'decode_joint_trajectory', 'encode_joint_trajectory', 'encode_path', 'POINT_FIELDS']
+           'decode_joint_trajectory', 'encode_joint_trajectory', 'encode_path', 'POINT_FIELDS',
+           'peek_stamp']
 
 #: The double sequences of a JointTrajectoryPoint, in serialization order.
 POINT_FIELDS = ('positions', 'velocities', 'accelerations', 'effort')
@@ -283,6 +284,17 @@ def peek_point_count(data: bytes | memoryview) -> tuple[list[str], int]:
     """
     header = _read_header(_as_buffer(data))
     return list(header.joint_names), header.n_points
+
+
+def peek_stamp(data: bytes | memoryview) -> int:
+    """header.stamp [ns] of a serialized JointTrajectory, read from its header only.
+
+    Raises
+    ------
+    CdrError
+        Unsupported encapsulation or the header is truncated.
+    """
+    return _read_header(_as_buffer(data)).stamp_ns
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ names the field and the value.
 from __future__ import annotations
 
 import array
+import collections
 import dataclasses
 import signal
 import threading
@@ -33,7 +34,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 __all__ = ['declare_config', 'read_config_values', 'changed_values', 'spin_node',
-           'stamp_from_ns', 'ns_from_stamp', 'diagnostic_array']
+           'stamp_from_ns', 'ns_from_stamp', 'diagnostic_array', 'ExecutorCalls']
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
@@ -173,3 +174,32 @@ def spin_node(factory: Callable[[], Node], *, args: list[str] | None = None,
         rclpy.try_shutdown()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+
+
+class ExecutorCalls:
+    """Run callables on a node's executor from any thread.
+
+    A thread (a deadline streamer, a worker) that must touch executor-owned
+    state (set an rclpy Future an ``async`` callback awaits, create a timer)
+    posts a callable; a guard condition wakes the executor, which runs the
+    queued callables in order. (Setting an rclpy Future from another thread
+    does not wake the executor: the awaiting task would not resume.)
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node whose executor runs the calls.
+    """
+
+    def __init__(self, node: Node) -> None:
+        self._queue: collections.deque[Callable[[], None]] = collections.deque()
+        self._guard = node.create_guard_condition(self._drain)
+
+    def post(self, call: Callable[[], None]) -> None:
+        """Queue ``call`` for the executor's thread and wake it (thread-safe)."""
+        self._queue.append(call)
+        self._guard.trigger()
+
+    def _drain(self) -> None:
+        while self._queue:
+            self._queue.popleft()()

@@ -22,11 +22,12 @@ from numpy.typing import NDArray
 from .compensator import Discretization
 from .optimal import OBJECTIVES, Objective
 
-__all__ = ['Selection', 'Discretization', 'StartMode', 'CompensatorConfig', 'validate',
-           'ConfigError']
+__all__ = ['Selection', 'Discretization', 'StartMode', 'OutputMode', 'CompensatorConfig',
+           'validate', 'ConfigError']
 
 Selection = Literal['paper', 'exact', 'optimal', 'none']
 StartMode = Literal['on_taught_data', 'on_service']
+OutputMode = Literal['stream', 'trajectory']
 
 
 class ConfigError(ValueError):
@@ -127,6 +128,27 @@ class CompensatorConfig:
         as positions taught in encoder counts, e.g. 2 pi / 2^17 for 17 bits)
         before the selection and the compensation, so the exact check and
         ``selection: exact | optimal`` see its effect on |w|.
+    output : {'stream', 'trajectory'}
+        'stream': u[n] is published every T by this node (``modified_taught_data``
+        and, with ``command_topic``, a ros2_control command topic). 'trajectory':
+        the whole modified trajectory goes as one FollowJointTrajectory goal to
+        ``controller_action`` (a joint_trajectory_controller), whose real-time
+        loop executes it; feedback, result and cancel are relayed.
+    command_topic : str
+        With ``output: stream``, also publish u[n] as std_msgs/Float64MultiArray
+        here (e.g. ``/forward_position_controller/commands``); '' = off.
+    command_joints : tuple of str
+        The controller's ``joints``: the order of the Float64MultiArray on
+        ``command_topic`` (required with it), checked against each
+        trajectory's joint names.
+    controller_action : str
+        The downstream FollowJointTrajectory action of ``output: trajectory``.
+    goal_tolerance : tuple of float
+        Largest |r_end - y| [rad] at the end for a goal to succeed, one or per
+        joint; 0 = not checked (a JTC's ``constraints.<joint>.goal``).
+    goal_time : float
+        Time [s] after the trajectory's end within which ``goal_tolerance`` must
+        be met; 0 = no limit (a JTC's ``constraints.goal_time``).
     """
 
     kv: float | tuple[float, ...] = 150.0
@@ -158,6 +180,12 @@ class CompensatorConfig:
     w_margin: float = 0.0
     gain_uncertainty: float = 0.0
     resolution: float = 0.0
+    output: OutputMode = 'stream'
+    command_topic: str = ''
+    command_joints: tuple[str, ...] = ()
+    controller_action: str = '/joint_trajectory_controller/follow_joint_trajectory'
+    goal_tolerance: tuple[float, ...] = (0.0,)
+    goal_time: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ('kv', 'kp'):      # a list (from YAML or a recorded bag): a tuple
@@ -265,7 +293,43 @@ def problems(cfg: CompensatorConfig) -> list[str]:
         out.append(f'wait_for_subscribers must be an integer >= 0, '
                    f'got {cfg.wait_for_subscribers!r}')
     out += _cell_problems(cfg)
+    out += _output_problems(cfg)
     return [p for p in out if p]
+
+
+def _tolerances(name: str, tol: tuple[float, ...]) -> str | None:
+    if tol and all(isinstance(t, (int, float)) and not isinstance(t, bool)
+                   and math.isfinite(t) and t >= 0 for t in tol):
+        return None
+    return (f'{name} must be one or more finite numbers >= 0 rad (0 disables a joint), '
+            f'got {list(tol)!r}')
+
+
+def _output_problems(cfg: CompensatorConfig) -> list[str | None]:
+    """The output and goal fields (issue 10: wiring into a ros2_control cell)."""
+    out = [_choice('output', cfg.output, get_args(OutputMode)),
+           _tolerances('goal_tolerance', cfg.goal_tolerance)]
+    names = cfg.command_joints
+    if not all(isinstance(n, str) and n for n in names) or len(set(names)) != len(names):
+        out.append(f'command_joints must be unique non-empty strings, got {list(names)!r}')
+    if cfg.command_topic and not names:
+        out.append(f'command_joints must name the controller\'s joints (its order of the '
+                   f'Float64MultiArray) when command_topic is set, got command_topic '
+                   f'{cfg.command_topic!r} and command_joints []')
+    if names and cfg.joint_names and set(names) != set(cfg.joint_names):
+        out.append(f'command_joints {list(names)} and joint_names {list(cfg.joint_names)} '
+                   f'must be the same joints')
+    if cfg.output == 'trajectory' and not cfg.controller_action:
+        out.append("controller_action must name the downstream action with output: "
+                   "trajectory, got ''")
+    if cfg.output == 'trajectory' and cfg.command_topic:
+        out.append(f'command_topic must be empty with output: trajectory (the controller '
+                   f'takes the whole trajectory), got {cfg.command_topic!r}')
+    gt = cfg.goal_time
+    if not (isinstance(gt, (int, float)) and not isinstance(gt, bool) and math.isfinite(gt)
+            and gt >= 0):
+        out.append(f'goal_time must be a finite number >= 0 s (0 = no limit), got {gt!r}')
+    return out
 
 
 def _cell_problems(cfg: CompensatorConfig) -> list[str | None]:
@@ -276,11 +340,7 @@ def _cell_problems(cfg: CompensatorConfig) -> list[str | None]:
             and cfg.start_tolerance >= 0):
         out.append(f'start_tolerance must be a finite number >= 0 rad, '
                    f'got {cfg.start_tolerance!r}')
-    tol = cfg.path_tolerance
-    if not tol or not all(isinstance(t, (int, float)) and not isinstance(t, bool)
-                          and math.isfinite(t) and t >= 0 for t in tol):
-        out.append(f'path_tolerance must be one or more finite numbers >= 0 rad '
-                   f'(0 disables a joint), got {list(tol)!r}')
+    out.append(_tolerances('path_tolerance', cfg.path_tolerance))
     out.append(_choice('on_stall', cfg.on_stall, STALL_POLICIES))
     out.append(_choice('objective', cfg.objective, OBJECTIVES))
     res = cfg.resolution

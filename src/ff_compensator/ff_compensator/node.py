@@ -40,25 +40,34 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ff_common.deadline import DeadlineStreamer, StreamStats
-from ff_common.ros import (changed_values, declare_config, diagnostic_array,
+from ff_common.cdr import encode_joint_trajectory
+from ff_common.ros import (ExecutorCalls, changed_values, declare_config, diagnostic_array,
                            read_config_values, spin_node, stamp_from_ns)
-from ff_common.taught import from_cdr
+from ff_common.taught import TrajectoryError
 from numpy.typing import NDArray
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
-from trajectory_msgs.msg import JointTrajectory
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from control_msgs.action import FollowJointTrajectory
 
 from .config import CompensatorConfig, ConfigError, validate
+from .action_node import (ABORTED, CANCELED, SUCCEEDED, GoalRun, Request, Run, cdr_request,
+                          check_joints, goal_request)
 from .feedback import FeedbackError, JointFeedback, path_violation
+from .goal import (CODE_NAMES, GOAL_TOLERANCE_VIOLATED, INVALID_GOAL,
+                   PATH_TOLERANCE_VIOLATED, SUCCESSFUL, GoalError, command_order,
+                   goal_error, merge_tolerances, start_delay)
 from .prepare import Prepared, format_summary, prepare, summary_rows
 from .stopping import StopPlan, plan_stop, stop_profile
 
-__all__ = ['CompensatorNode', 'main', 'TAUGHT_QOS', 'FEEDBACK_QOS']
+__all__ = ['CompensatorNode', 'main', 'TAUGHT_QOS', 'FEEDBACK_QOS', 'TOPIC_QOS']
 
 #: taught_data is a one-shot, whole trajectory: reliable, and transient_local
 #: so a compensator started after the planner still receives it (depth 1:
@@ -66,6 +75,11 @@ __all__ = ['CompensatorNode', 'main', 'TAUGHT_QOS', 'FEEDBACK_QOS']
 TAUGHT_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL,
                         history=HistoryPolicy.KEEP_LAST)
+
+#: ~/joint_trajectory: as a joint_trajectory_controller's topic (reliable, volatile, the
+#: rclpy and ``ros2 topic pub`` default), so any publisher's trajectory arrives.
+TOPIC_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
 
 #: joint_states: best effort matches both reliable and best-effort publishers (a
 #: joint_state_broadcaster publishes reliable; many drivers best effort); only the
@@ -80,6 +94,10 @@ WATCH_EVERY = 10
 STOP_HISTORY = 1000
 #: Samples of rest streamed after a controlled stop reaches rest (0.1 s at 2 ms).
 STOP_HOLD = 50
+#: Goal feedback every this many samples (20 Hz at 2 ms, a JTC's action_monitor_rate).
+FEEDBACK_EVERY = 25
+#: How often the goal tolerance is checked after the trajectory's end [s].
+GOAL_CHECK_PERIOD = 0.01
 
 # name: (description, read_only); defaults and types come from CompensatorConfig.
 _PARAMS: dict[str, tuple[str, bool]] = {
@@ -118,6 +136,17 @@ _PARAMS: dict[str, tuple[str, bool]] = {
                          False),
     'resolution': (('resolution of the taught data [rad]: quantized to multiples of it '
                     'before the selection; 0.0 = off'), False),
+    'output': ('stream (publish u every T) | trajectory (one goal to controller_action)',
+               False),
+    'command_topic': (('also publish u as std_msgs/Float64MultiArray here, in command_joints '
+                       'order (e.g. /forward_position_controller/commands); empty = off'),
+                      True),
+    'command_joints': ("the controller's joints: the order of command_topic's data", False),
+    'controller_action': ('downstream FollowJointTrajectory action of output: trajectory',
+                          False),
+    'goal_tolerance': (('largest |r_end - y| at the end for success [rad], one or per '
+                        'joint; 0 = off'), False),
+    'goal_time': ('time after the end to meet goal_tolerance [s]; 0 = no limit', False),
 }
 _DEFAULTS = CompensatorConfig()
 
@@ -137,10 +166,6 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
     def __init__(self, node_name: str = 'ff_compensator', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         declare_config(self, _DEFAULTS, _PARAMS)
-        self.declare_parameter('mirror_topic', '', ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING, read_only=True,
-            description='also publish u as std_msgs/Float64MultiArray here '
-                        '(e.g. /forward_position_controller/commands); empty = off'))
         self.cfg = validate(CompensatorConfig(**read_config_values(self, _DEFAULTS, _PARAMS)))
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -162,6 +187,10 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self._feedback_grace_until = 0.0
         self._stream_prep: Prepared | None = None
         self._waiting_timer: Timer | None = None
+        self._run: Run | None = None          # the prepared or running trajectory
+        self._calls = ExecutorCalls(self)
+        self.goals_finished: dict[str, int] = {}
+        self._goals: dict[bytes, GoalRun] = {}
         self._create_entities()
         if self.cfg.autostart:
             self.trigger_configure()
@@ -175,14 +204,25 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                                 history=HistoryPolicy.KEEP_LAST)
         self.command_pub = self.create_lifecycle_publisher(JointState, 'modified_taught_data',
                                                            stream_qos)
-        mirror = self.get_parameter('mirror_topic').value
-        self.mirror_pub = (self.create_lifecycle_publisher(Float64MultiArray, mirror, stream_qos)
-                           if mirror else None)
+        topic = self.cfg.command_topic
+        self.controller_pub = (
+            self.create_lifecycle_publisher(Float64MultiArray, topic, stream_qos)
+            if topic else None)
+        # The topic that commands the robot: the controller's when there is one. The
+        # stream waits for its subscribers and ends when the last one is gone.
+        self.robot_pub = self.controller_pub or self.command_pub
+        self.accepted_pub = self.create_publisher(JointTrajectory, '~/accepted', TAUGHT_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # raw: the CDR bytes are decoded on the worker thread into arrays
         # (ff_common.cdr), not into one Python object per point on the executor.
         self.create_subscription(JointTrajectory, 'taught_data', self._on_taught_data, TAUGHT_QOS,
                                  raw=True)
+        self.create_subscription(JointTrajectory, '~/joint_trajectory', self._on_joint_trajectory,
+                                 TOPIC_QOS, raw=True)
+        self.action_server = ActionServer(
+            self, FollowJointTrajectory, '~/follow_joint_trajectory',
+            execute_callback=self._execute_goal, goal_callback=self._on_goal,
+            cancel_callback=self._on_cancel)
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, FEEDBACK_QOS)
         self.create_service(Trigger, '~/start', self._on_start)
         self.create_service(Trigger, '~/stop', self._on_stop)
@@ -218,7 +258,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Forget the prepared trajectory."""
         with self._lock:
-            self.prepared = None
+            self.prepared, self._run = None, None
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -248,46 +288,85 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         if problem:
             self.get_logger().warn(f'{problem}; ignored', throttle_duration_sec=1.0)
 
-    def _reject(self, what: str) -> None:
+    def _reject(self, what: str, request: Request | None = None, code: int = INVALID_GOAL, *,
+                source: str = 'taught_data', goal: GoalRun | None = None) -> None:
+        if request is not None:
+            source, goal = request.source, request.goal
         with self._lock:
             self.prepared = None        # a later ~/start must not stream an older trajectory
-            self._selection_status = (DiagnosticStatus.ERROR, f'taught_data rejected: {what}', [])
-        self.get_logger().error(f'taught_data rejected, nothing streamed: {what}')
+            self._run = None
+            self._selection_status = (DiagnosticStatus.ERROR, f'{source} rejected: {what}', [])
+        self.get_logger().error(f'{source} rejected, nothing streamed: {what}')
         self._publish_status(*self._selection_status)
+        if goal is not None:
+            self._finish_goal(goal, ABORTED, code, what)
 
     def busy(self) -> bool:
-        """True while a trajectory is being prepared or streamed."""
+        """True while a trajectory is being prepared, streamed or awaits its goal check."""
         worker, streamer = self._worker, self.streamer
+        run = self._run
         return bool((worker is not None and worker.is_alive())
-                    or (streamer is not None and streamer.running))
+                    or (streamer is not None and streamer.running)
+                    or (run is not None and run.request.goal is not None
+                        and not run.request.goal.done))
 
     def _on_taught_data(self, data: bytes) -> None:
+        self._submit_cdr('taught_data', data)
+
+    def _on_joint_trajectory(self, data: bytes) -> None:
+        self._submit_cdr('~/joint_trajectory', data)
+
+    def _submit_cdr(self, source: str, data: bytes) -> None:
+        try:
+            request = cdr_request(source, data)
+        except TrajectoryError as exc:
+            self._reject(str(exc), source=source)
+            return
+        self._submit(request, f'{len(data)} bytes')
+
+    def _submit(self, request: Request, what: str) -> None:
+        """Prepare ``request`` on the worker thread, unless inactive or busy."""
         if not self.active:
-            self._reject('the node is not active (lifecycle); activate it first')
+            self._reject('the node is not active (lifecycle); activate it first', request)
             return
         if self.busy():
-            self._reject('a trajectory is being prepared or streamed; call ~/stop first')
+            self._reject('a trajectory is being prepared or streamed; cancel it or call '
+                         '~/stop first', request)
             return
-        self.get_logger().info(f'taught_data received ({len(data)} bytes): preparing')
+        self.get_logger().info(f'{request.source} received ({what}): preparing')
         self._publish_status(DiagnosticStatus.OK, 'preparing',
-                             [('state', 'preparing'), ('bytes', str(len(data)))], topic='stream')
-        worker = threading.Thread(target=self._prepare_and_start, args=(data, self.cfg),
+                             [('state', 'preparing'), ('source', request.source)],
+                             topic='stream')
+        worker = threading.Thread(target=self._prepare_and_start, args=(request, self.cfg),
                                   name='ff_prepare', daemon=True)
         self._worker = worker
         worker.start()
 
-    def _prepare(self, data: bytes, cfg: CompensatorConfig) -> Prepared | None:
+    def _prepare(self, request: Request, cfg: CompensatorConfig) -> Run | None:
         """Validate and prepare from the current feedback; None (rejected) on any defect."""
         try:
-            taught = from_cdr(data, cfg.period, expected_joints=cfg.joint_names,
-                              max_samples=cfg.max_samples)
-            start = self.feedback.positions(taught.joint_names, time.monotonic())
+            check_joints(request.names, cfg)
+            taught = request.build(cfg)
+            names = taught.joint_names
+            order = command_order(cfg.command_joints, names) if cfg.command_joints else None
+            tolerances = merge_tolerances(
+                names, default_path=cfg.path_tolerance, default_goal=cfg.goal_tolerance,
+                default_goal_time=cfg.goal_time, path=request.path_tolerance,
+                goal=request.goal_tolerance, goal_time=request.goal_time)
+            start = self.feedback.positions(names, time.monotonic())
             prep = prepare(taught, cfg, start=start)
-        except ValueError as exc:  # TrajectoryError, FeedbackError, StartStateError, infeasible
-            self._reject(str(exc))
+            duration = (prep.commands.shape[0] - 1) * cfg.period
+            delay = start_delay(request.stamp_ns, self.get_clock().now().nanoseconds,
+                                duration, cfg.start_delay)
+        except GoalError as exc:
+            self._reject(str(exc), request, exc.code)
             return None
+        except ValueError as exc:  # TrajectoryError, FeedbackError, StartStateError, infeasible
+            self._reject(str(exc), request)
+            return None
+        run = Run(request, prep, tolerances, delay, order)
         with self._lock:
-            self.prepared = prep
+            self.prepared, self._run = prep, run
             self._selection_status = _selection_status(prep)
             self._abort_reason = ''
         self.get_logger().info(format_summary(summary_rows(prep)))
@@ -295,17 +374,151 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             self.get_logger().warn('the exact check predicts saturation: simulated peak |w| '
                                    f'exceeds w_max = {cfg.w_max} rad/s on some joint')
         if taught.resampled:
-            self.get_logger().warn(f'taught_data was not on the {cfg.period} s grid: '
-                                   'linearly resampled')
+            method = getattr(taught, 'interpolation', 'linear')
+            level = self.get_logger().warn if method == 'linear' else self.get_logger().info
+            level(f'{request.source} was not on the {cfg.period} s grid: {method} resampling'
+                  + (' (positions only: send velocities and accelerations for a quintic)'
+                     if method == 'linear' else ''))
         self._publish_status(*self._selection_status)
-        return prep
+        return run
 
-    def _prepare_and_start(self, data: bytes, cfg: CompensatorConfig) -> None:
-        prep = self._prepare(data, cfg)
-        if prep is not None and cfg.start == 'on_taught_data':
+    def _prepare_and_start(self, request: Request, cfg: CompensatorConfig) -> None:
+        run = self._prepare(request, cfg)
+        if run is None:
+            return
+        goal = request.goal
+        if goal is not None and goal.cancel_requested:
+            with self._lock:
+                self.prepared, self._run = None, None
+            self._finish_goal(goal, CANCELED, SUCCESSFUL, 'canceled before the start')
+            return
+        if cfg.start == 'on_taught_data' or goal is not None:
             ok, message = self.start_stream()
             if not ok:
                 self.get_logger().error(f'not streaming: {message}')
+                if goal is not None:
+                    self._finish_goal(goal, ABORTED, INVALID_GOAL, message)
+        self._publish_accepted(run)
+
+    def _publish_accepted(self, run: Run) -> None:
+        """The accepted r[n] on the T grid, on ~/accepted (recorded; the report reads it)."""
+        taught = run.prep.taught
+        period_ns = round(taught.period * 1e9)
+        times = round(taught.t_start * 1e9) + period_ns * np.arange(taught.n_samples,
+                                                                     dtype=np.int64)
+        if self.context.ok():
+            self.accepted_pub.publish(encode_joint_trajectory(
+                taught.joint_names, taught.positions, times,
+                stamp_ns=self.get_clock().now().nanoseconds))
+
+    # -- the FollowJointTrajectory action -----------------------------------------------
+    def _on_goal(self, goal: Any) -> GoalResponse:
+        """Accept every goal while active (a defect is answered with its error code)."""
+        if not self.active:
+            self.get_logger().error('goal rejected: the node is not active (lifecycle)')
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def _on_cancel(self, handle: Any) -> CancelResponse:
+        """Accept a cancel; the goal ends CANCELED once its controlled stop is streamed."""
+        goal = self._goals.get(bytes(handle.goal_id.uuid))
+        if goal is None or goal.done:
+            return CancelResponse.REJECT
+        goal.cancel_requested = True      # a goal still being prepared: the worker sees it
+        run = self._run
+        if run is not None and run.request.goal is goal:
+            self._calls.post(lambda: self._cancel(goal))
+        return CancelResponse.ACCEPT
+
+    def _cancel(self, goal: GoalRun) -> None:
+        streamer = self.streamer
+        if streamer is not None and streamer.running:
+            self.end_stream('goal canceled')      # the goal ends when the stop is streamed
+            return
+        if self._waiting_timer is not None:
+            self.destroy_timer(self._waiting_timer)
+            self._waiting_timer = None
+        self._finish_goal(goal, CANCELED, SUCCESSFUL, 'canceled before the first sample')
+
+    async def _execute_goal(self, handle: Any) -> Any:
+        goal = GoalRun(handle, self._calls, FollowJointTrajectory.Result)
+        key = bytes(handle.goal_id.uuid)
+        self._goals[key] = goal
+        try:
+            request = goal_request(handle.request, goal)
+        except GoalError as exc:
+            self._reject(str(exc), code=exc.code, source='follow_joint_trajectory', goal=goal)
+        else:
+            self._submit(request, f'{len(handle.request.trajectory.points)} points')
+        status, result = await goal.future
+        del self._goals[key]
+        {SUCCEEDED: handle.succeed, ABORTED: handle.abort, CANCELED: handle.canceled}[status]()
+        return result
+
+    def _finish_goal(self, goal: GoalRun, status: str, code: int, text: str) -> None:
+        if goal.finish(status, code, text):
+            self.goals_finished[status] = self.goals_finished.get(status, 0) + 1
+            log = self.get_logger().info if status == SUCCEEDED else self.get_logger().error
+            log(f'goal {status} ({CODE_NAMES.get(code, code)})' + (f': {text}' if text else ''))
+
+    def _goal_feedback(self, run: Run, n: int, names: list[str]) -> None:
+        goal = run.request.goal
+        if goal is None or self.feedback.unknown(names):
+            return
+        r = run.prep.reference[min(n, run.prep.reference.shape[0] - 1)]
+        y = self.feedback.last(names)
+        t = _duration(n * run.prep.config.period)
+        fb = FollowJointTrajectory.Feedback(joint_names=names)
+        fb.header.stamp = self.get_clock().now().to_msg()
+        fb.desired = JointTrajectoryPoint(positions=r.tolist(), time_from_start=t)
+        fb.actual = JointTrajectoryPoint(positions=y.tolist(), time_from_start=t)
+        fb.error = JointTrajectoryPoint(positions=(r - y).tolist(), time_from_start=t)
+        goal.handle.publish_feedback(fb)
+
+    def _check_goal(self, run: Run, ended: float) -> None:
+        """After the last sample: succeed once within goal_tolerance, or fail after goal_time."""
+        goal = run.request.goal
+        assert goal is not None
+        names = list(run.prep.taught.joint_names)
+        now = time.monotonic()
+        try:
+            y = self.feedback.positions(names, now)
+        except FeedbackError as exc:
+            self._finish_goal(goal, ABORTED, GOAL_TOLERANCE_VIOLATED,
+                              f'the goal cannot be verified: {exc}')
+            return
+        missed = goal_error(run.prep.reference[-1], y, names, run.tolerances.goal)
+        limit = run.tolerances.goal_time
+        if not missed:
+            self._finish_goal(goal, SUCCEEDED, SUCCESSFUL, '')
+        elif goal.cancel_requested:
+            self._finish_goal(goal, CANCELED, SUCCESSFUL, 'canceled at the end')
+        elif limit > 0.0 and now - ended > limit:
+            self._finish_goal(goal, ABORTED, GOAL_TOLERANCE_VIOLATED,
+                              f'{missed} {limit:g} s after the end (goal_time)')
+        else:
+            timer: list[Timer] = []
+
+            def again() -> None:
+                self.destroy_timer(timer[0])
+                self._check_goal(run, ended)
+
+            timer.append(self.create_timer(GOAL_CHECK_PERIOD, again))
+
+    def _end_goal(self, run: Run, stats: StreamStats) -> None:
+        """The stream of a goal ended: check the goal, or say why it stopped early."""
+        goal = run.request.goal
+        assert goal is not None
+        if stats.complete:
+            ended = time.monotonic()
+            self._calls.post(lambda: self._check_goal(run, ended))
+        elif goal.cancel_requested:
+            self._finish_goal(goal, CANCELED, SUCCESSFUL,
+                              'canceled: stopped with a controlled stop')
+        else:
+            reason = self._abort_reason or stats.stop_reason or 'stopped'
+            self._finish_goal(goal, ABORTED, PATH_TOLERANCE_VIOLATED,
+                              f'{reason} (ended with a controlled stop)')
 
     # -- streaming ------------------------------------------------------------------
     def start_stream(self) -> tuple[bool, str]:
@@ -321,15 +534,15 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             if self._waiting_timer is not None:
                 return False, 'already waiting for subscribers'
         need = self.cfg.wait_for_subscribers
-        if need and self.command_pub.get_subscription_count() < need:
+        if need and self.robot_pub.get_subscription_count() < need:
             self.get_logger().info(f'waiting for {need} subscriber(s) on '
-                                   f'{self.command_pub.topic_name}')
+                                   f'{self.robot_pub.topic_name}')
             self._waiting_timer = self.create_timer(0.05, self._check_subscribers)
             return True, f'waiting for {need} subscriber(s)'
         return self._launch(prep)
 
     def _check_subscribers(self) -> None:
-        if self.command_pub.get_subscription_count() >= self.cfg.wait_for_subscribers:
+        if self.robot_pub.get_subscription_count() >= self.cfg.wait_for_subscribers:
             if self._waiting_timer is not None:
                 self.destroy_timer(self._waiting_timer)
             self._waiting_timer = None
@@ -337,6 +550,9 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                 ok, message = self._launch(self.prepared)
                 if not ok:
                     self.get_logger().error(f'not streaming: {message}')
+                    run = self._run
+                    if run is not None and run.request.goal is not None:
+                        self._finish_goal(run.request.goal, ABORTED, INVALID_GOAL, message)
 
     def _launch(self, prep: Prepared) -> tuple[bool, str]:
         """Check the start state once more, then start the deadline thread."""
@@ -352,24 +568,29 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             return False, (f'the robot moved since the trajectory was prepared: {names[j]} is '
                            f'{gap[j]:.6f} rad from the first command (start_tolerance '
                            f'{cfg.start_tolerance:g} rad); send it again')
+        run = self._run
+        if run is None or run.prep is not prep:     # prepared before this node kept runs
+            return False, 'no valid trajectory prepared'
         with self._lock:
             self._rows, self._tail_start = prep.commands, prep.commands.shape[0]
             self.stop_plan, self._abort_reason, self._pending_abort = None, '', ''
             self._stream_prep = prep
             streamer = DeadlineStreamer(cfg.period, prep.commands.shape[0],
-                                        self._publisher(prep), on_done=self._on_stream_done,
+                                        self._publisher(run), on_done=self._on_stream_done,
                                         on_stall=cfg.on_stall, stall_budget=cfg.stall_budget,
                                         stall_callback=self._on_stall)
             self.streamer = streamer
-        streamer.start(delay=cfg.start_delay)
+        streamer.start(delay=run.delay)
         self.get_logger().info(f'streaming {prep.commands.shape[0]} samples on '
                                f'{self.command_pub.topic_name} every {cfg.period * 1e3:g} ms')
         return True, f'streaming {prep.commands.shape[0]} samples'
 
-    def _publisher(self, prep: Prepared) -> Any:
+    def _publisher(self, run: Run) -> Any:
+        prep = run.prep
         names = list(prep.taught.joint_names)
-        pub, mirror = self.command_pub, self.mirror_pub
-        tolerance = np.asarray(prep.config.path_tolerance, dtype=float)
+        pub, controller, order = self.command_pub, self.controller_pub, run.order
+        tolerance = run.tolerances.path
+        goal = run.request.goal
 
         def publish(n: int, due_ns: int) -> None:
             if self._pending_abort:       # found after sample n - 1: stop from sample n on
@@ -381,10 +602,13 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             msg.name = names
             msg.position = row
             pub.publish(msg)
-            if mirror is not None:
-                mirror.publish(Float64MultiArray(data=row))
+            if controller is not None:
+                controller.publish(Float64MultiArray(
+                    data=[row[k] for k in order] if order is not None else row))
             if n % WATCH_EVERY == 0 and self.stop_plan is None:
                 self._watch(n, prep, names, tolerance)
+            if goal is not None and n % FEEDBACK_EVERY == 0:
+                self._goal_feedback(run, n, names)
 
         return publish
 
@@ -413,8 +637,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                                    names, tolerance)
         if violation is not None:
             self._pending_abort = str(violation)
-        elif self.command_pub.get_subscription_count() == 0:
-            self._pending_abort = f'{self.command_pub.topic_name} lost every subscriber'
+        elif self.robot_pub.get_subscription_count() == 0:
+            self._pending_abort = f'{self.robot_pub.topic_name} lost every subscriber'
 
     def _on_stall(self, n: int, lateness: float) -> None:
         prep = self._stream_prep          # the running stream's own policy, not a later change
@@ -496,6 +720,9 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             self.get_logger().error(f'stream ended by an error: {streamer.error!r}')
         if stats.complete:
             self.streams_completed += 1
+        run = self._run
+        if run is not None and run.request.goal is not None and run.prep is self._stream_prep:
+            self._end_goal(run, stats)
         state = 'complete' if stats.complete else f'stopped ({stats.stop_reason or "stop"})'
         self.get_logger().info(
             f'stream {state}: {stats.published}/{stats.total} samples, {stats.late} late '
@@ -576,6 +803,13 @@ def _selection_status(prep: Prepared) -> tuple[bytes, str, list[tuple[str, str]]
         return DiagnosticStatus.OK, text, summary_rows(prep)
     return (DiagnosticStatus.WARN, text + ' (exact check: saturation expected)',
             summary_rows(prep))
+
+
+def _duration(seconds: float) -> Any:
+    from builtin_interfaces.msg import Duration
+
+    ns = round(seconds * 1e9)
+    return Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def main(args: list[str] | None = None) -> None:
