@@ -6,6 +6,15 @@
 * :func:`max_differential_input` -- dr_m of eq. (22) and where it occurs.
 * :func:`from_joint_trajectory` -- the node boundary: validate a
   JointTrajectory and put it on the T grid.
+* :func:`resample` -- put a trajectory given at arbitrary knot times on a
+  grid, as ros2_control's joint_trajectory_controller (JTC) interpolates
+  between points: quintic where the points carry positions, velocities and
+  accelerations, cubic Hermite with positions and velocities, linear with
+  positions only.
+
+A trajectory whose points all lie on the T grid is used as it is (only its
+positions matter); any other is resampled with :func:`resample`, and
+:attr:`TaughtData.interpolation` says which polynomial was used.
 
 Works on any object shaped like ``trajectory_msgs/msg/JointTrajectory``
 (rclpy messages, rosbags-deserialized messages, test doubles); it imports no
@@ -19,7 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -29,11 +38,22 @@ from ff_common.cdr import CdrError, decode_joint_trajectory, peek_point_count
 from ff_common.validation import check_trajectory
 
 __all__ = ['TaughtData', 'TrajectoryError', 'DifferentialInput', 'max_differential_input',
-           'from_joint_trajectory', 'from_arrays', 'from_cdr', 'GRID_TOLERANCE']
+           'from_joint_trajectory', 'from_arrays', 'from_cdr', 'resample', 'Interpolation',
+           'INTERPOLATIONS', 'GRID_TOLERANCE']
 
 #: A point whose time_from_start is within this many seconds of n*T counts as
 #: on the grid; a trajectory entirely on the grid is taken as it is.
 GRID_TOLERANCE = 1e-6
+
+#: How the taught data got onto the T grid: ``'none'`` (it was on the grid),
+#: or the polynomial used between two points (see :func:`resample`).
+Interpolation = Literal['none', 'linear', 'cubic', 'quintic']
+INTERPOLATIONS: tuple[Interpolation, ...] = ('none', 'linear', 'cubic', 'quintic')
+
+#: A grid time within this many seconds of a knot time is evaluated at that
+#: knot (ROS times are whole nanoseconds, as in the JTC), so knots on the grid
+#: are hit exactly despite the rounding of ``t_0 + n T``.
+_KNOT_SNAP = 1e-9
 
 
 class TrajectoryError(ValueError):
@@ -54,15 +74,26 @@ class TaughtData:
         r[n] in rad, sample n due at ``t_start + n * period``.
     t_start : float
         time_from_start of the first sample in s.
-    resampled : bool
-        True if the input was not on the T grid and was interpolated.
+    interpolation : {'none', 'linear', 'cubic', 'quintic'}
+        ``'none'`` if the input was on the T grid and is used as it is;
+        otherwise the polynomial that put it on the grid (:func:`resample`).
     """
 
     joint_names: tuple[str, ...]
     period: float
     positions: NDArray[np.float64]
     t_start: float = 0.0
-    resampled: bool = False
+    interpolation: Interpolation = 'none'
+
+    def __post_init__(self) -> None:
+        if self.interpolation not in INTERPOLATIONS:
+            raise ValueError(f'interpolation must be one of {INTERPOLATIONS}, '
+                             f'got {self.interpolation!r}')
+
+    @property
+    def resampled(self) -> bool:
+        """True if the input was not on the T grid and was interpolated onto it."""
+        return self.interpolation != 'none'
 
     @property
     def n_samples(self) -> int:
@@ -201,8 +232,13 @@ def from_joint_trajectory(msg: Any, period: float, *, expected_joints: Sequence[
     Notes
     -----
     A trajectory whose points all lie on the grid ``t_0 + n T`` (within
-    :data:`GRID_TOLERANCE`) with no gaps is used as it is. Any other
-    trajectory is linearly interpolated onto that grid; the result ends on
+    :data:`GRID_TOLERANCE`) with no gaps is used as it is (positions only;
+    ``interpolation`` is ``'none'``). Any other trajectory is resampled onto
+    that grid as a joint_trajectory_controller interpolates between two
+    points (:func:`resample`): quintic if every point has velocities [rad/s]
+    and accelerations [rad/s^2], cubic Hermite if every point has velocities
+    only, linear if it has positions only (or accelerations without
+    velocities, for which the JTC has no interpolation). The result ends on
     the last point's time rounded down to the grid.
     """
     names = tuple(msg.joint_names)
@@ -239,7 +275,9 @@ def from_arrays(joint_names: Sequence[str], times: npt.ArrayLike, positions: npt
 
     ``times`` (N,) [s] are the points' time_from_start, ``positions``,
     ``velocities`` and ``accelerations`` (N, J) [rad, rad/s, rad/s^2] (the
-    latter two may be None: not given). Same checks, same errors, same grid.
+    latter two may be None: not given). Same checks, same errors, same grid,
+    same interpolation; velocities or accelerations of another shape than
+    ``positions`` are a :class:`TrajectoryError` too.
     """
     names = tuple(joint_names)
     _check_names(names, expected_joints)
@@ -250,10 +288,10 @@ def from_arrays(joint_names: Sequence[str], times: npt.ArrayLike, positions: npt
         msg_ = (f'positions must have shape (N, {len(names)}) and times (N,), got '
                 f'{pos.shape} and {t.shape}')
         raise TrajectoryError(msg_)
-    for field, values in (('positions', pos), ('velocities', velocities),
-                          ('accelerations', accelerations)):
-        _check_finite_field(field, None if values is None else np.asarray(values, dtype=float),
-                            names)
+    vel = _optional_field('velocities', velocities, pos.shape)
+    acc = _optional_field('accelerations', accelerations, pos.shape)
+    for field, values in (('positions', pos), ('velocities', vel), ('accelerations', acc)):
+        _check_finite_field(field, values, names)
     steps = np.diff(t)
     if np.any(steps <= 0):
         i = int(np.argmax(steps <= 0)) + 1
@@ -261,20 +299,37 @@ def from_arrays(joint_names: Sequence[str], times: npt.ArrayLike, positions: npt
                 f'{t[i - 1]!r} s')
         raise TrajectoryError(msg_)
     if expected_joints:
-        pos = pos[:, [names.index(n) for n in expected_joints]]
+        cols = [names.index(n) for n in expected_joints]
+        pos = pos[:, cols]
+        vel = None if vel is None else vel[:, cols]
+        acc = None if acc is None else acc[:, cols]
         names = tuple(expected_joints)
-    return _on_grid(names, t, pos, float(period), max_samples)
+    return _on_grid(names, t, pos, float(period), max_samples, vel, acc)
+
+
+def _optional_field(field: str, values: npt.ArrayLike | None,
+                    shape: tuple[int, ...]) -> NDArray[np.float64] | None:
+    """``values`` as a float array of ``shape``, or None if not given."""
+    if values is None:
+        return None
+    out = np.asarray(values, dtype=float)
+    if out.shape != shape:
+        raise TrajectoryError(f'{field} must have the shape of positions {shape} (or be '
+                              f'empty in every point), got {out.shape}')
+    return out
 
 
 def _on_grid(names: tuple[str, ...], times: NDArray[np.float64],
-             positions: NDArray[np.float64], period: float,
-             max_samples: int | None) -> TaughtData:
+             positions: NDArray[np.float64], period: float, max_samples: int | None,
+             velocities: NDArray[np.float64] | None = None,
+             accelerations: NDArray[np.float64] | None = None) -> TaughtData:
+    """Taught data on the grid ``times[0] + n period``: as it is if on it, else resampled."""
     t0 = float(times[0])
     k = (times - t0) / period
     on_grid = np.all(np.abs(k - np.round(k)) * period <= GRID_TOLERANCE) \
         and np.array_equal(np.round(k), np.arange(len(times)))
     if on_grid:
-        return TaughtData(names, period, positions, t0, resampled=False)
+        return TaughtData(names, period, positions, t0)
     n = int(math.floor((times[-1] - t0) / period + 1e-9)) + 1
     if n < 2:
         msg_ = (f'points span {times[-1] - t0!r} s, shorter than one period '
@@ -285,9 +340,139 @@ def _on_grid(names: tuple[str, ...], times: NDArray[np.float64],
                 f'than max_samples = {max_samples}')
         raise TrajectoryError(msg_)
     grid = t0 + period * np.arange(n)
-    resampled = np.column_stack([np.interp(grid, times, positions[:, j])
-                                 for j in range(len(names))])
-    return TaughtData(names, period, resampled, t0, resampled=True)
+    values, method = resample(times, positions, grid, velocities=velocities,
+                              accelerations=accelerations)
+    return TaughtData(names, period, values, t0, interpolation=method)
+
+
+def resample(times: npt.ArrayLike, positions: npt.ArrayLike, grid: npt.ArrayLike, *,
+             velocities: npt.ArrayLike | None = None,
+             accelerations: npt.ArrayLike | None = None
+             ) -> tuple[NDArray[np.float64], Interpolation]:
+    """Positions at ``grid``, interpolated between knots as a joint_trajectory_controller does.
+
+    Between knots k and k+1 (duration h = t_{k+1} - t_k, s = (t - t_k)/h),
+    each joint follows, as ros2_controllers' ``interpolate_between_points``:
+
+    * ``'quintic'`` (velocities and accelerations given): the quintic matching
+      position, velocity and acceleration at both knots,
+      p = p0 + V0 s + A0/2 s^2 + c3 s^3 + c4 s^4 + c5 s^5 with V = v h,
+      A = a h^2, dp = p1 - p0 and
+      c3 = (20 dp - 12 V0 - 8 V1 - 3 A0 + A1)/2,
+      c4 = (-30 dp + 16 V0 + 14 V1 + 3 A0 - 2 A1)/2,
+      c5 = (12 dp - 6 V0 - 6 V1 - A0 + A1)/2;
+    * ``'cubic'`` (velocities only): the cubic Hermite matching position and
+      velocity, p = h00 p0 + h10 V0 + h01 p1 + h11 V1 with
+      h00 = 2s^3 - 3s^2 + 1, h10 = s^3 - 2s^2 + s, h01 = 3s^2 - 2s^3,
+      h11 = s^3 - s^2;
+    * ``'linear'`` (positions only, or accelerations without velocities, for
+      which the JTC has no interpolation): p = p0 + s dp.
+
+    A grid time is in the segment whose start it has reached (t_k <= t <
+    t_{k+1}, as the JTC picks it); one within 1 ns of a knot is taken at that
+    knot, so knots on the grid are returned exactly. Grid times before the
+    first or after the last knot hold that knot's positions.
+
+    Parameters
+    ----------
+    times : array_like, shape (N,)
+        Knot times in s, strictly increasing, N >= 2.
+    positions : array_like, shape (N, J)
+        Knot positions in rad.
+    grid : array_like, shape (M,)
+        Times in s at which to evaluate.
+    velocities, accelerations : array_like, shape (N, J), optional
+        Knot velocities in rad/s and accelerations in rad/s^2.
+
+    Returns
+    -------
+    values : ndarray, shape (M, J)
+        Positions at ``grid`` in rad.
+    method : {'linear', 'cubic', 'quintic'}
+        The interpolation used.
+
+    Raises
+    ------
+    TrajectoryError
+        Shapes that do not match or times that do not strictly increase.
+    """
+    t, p, v, a, g = _resample_inputs(times, positions, grid, velocities, accelerations)
+    k, s = _locate(t, g)
+    if v is not None and a is not None:
+        method: Interpolation = 'quintic'
+        values = _quintic(t, p, v, a, k, s)
+    elif v is not None:
+        method = 'cubic'
+        values = _cubic(t, p, v, k, s)
+    else:
+        method = 'linear'
+        values = p[k] + s * (p[k + 1] - p[k])
+    values[g >= t[-1] - _KNOT_SNAP] = p[-1]
+    return values, method
+
+
+_Arrays = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None,
+                NDArray[np.float64] | None, NDArray[np.float64]]
+
+
+def _resample_inputs(times: npt.ArrayLike, positions: npt.ArrayLike, grid: npt.ArrayLike,
+                     velocities: npt.ArrayLike | None,
+                     accelerations: npt.ArrayLike | None) -> _Arrays:
+    """The inputs of :func:`resample` as float arrays, with their shapes checked."""
+    t = np.asarray(times, dtype=float)
+    p = np.asarray(positions, dtype=float)
+    g = np.asarray(grid, dtype=float)
+    if t.ndim != 1 or t.size < 2 or p.ndim != 2 or p.shape[0] != t.size or g.ndim != 1:
+        raise TrajectoryError(f'resample needs times (N,) with N >= 2, positions (N, J) and '
+                              f'grid (M,), got {t.shape}, {p.shape} and {g.shape}')
+    if np.any(np.diff(t) <= 0):
+        raise TrajectoryError('resample needs strictly increasing times')
+    v = _optional_field('velocities', velocities, p.shape)
+    a = _optional_field('accelerations', accelerations, p.shape)
+    return t, p, v, a, g
+
+
+def _locate(t: NDArray[np.float64],
+            g: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """Segment index k (M,) with t_k <= g < t_{k+1} and s = (g - t_k)/h_k in [0, 1], (M, 1)."""
+    k = np.clip(np.searchsorted(t, g + _KNOT_SNAP, side='right') - 1, 0, t.size - 2)
+    tau = g - t[k]
+    tau = np.where(tau <= _KNOT_SNAP, 0.0, tau)
+    s = np.minimum(tau / (t[k + 1] - t[k]), 1.0)
+    return k, s[:, None]
+
+
+def _cubic(t: NDArray[np.float64], p: NDArray[np.float64], v: NDArray[np.float64],
+           k: NDArray[np.intp], s: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Cubic Hermite between knots k and k+1 at normalized times s, (M, J)."""
+    h = (t[k + 1] - t[k])[:, None]
+    s2 = s * s
+    s3 = s2 * s
+    h00 = 2.0 * s3 - 3.0 * s2 + 1.0
+    h10 = s3 - 2.0 * s2 + s
+    h01 = 3.0 * s2 - 2.0 * s3
+    h11 = s3 - s2
+    out: NDArray[np.float64] = (h00 * p[k] + h10 * h * v[k] + h01 * p[k + 1]
+                                + h11 * h * v[k + 1])
+    return out
+
+
+def _quintic(t: NDArray[np.float64], p: NDArray[np.float64], v: NDArray[np.float64],
+             a: NDArray[np.float64], k: NDArray[np.intp],
+             s: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Quintic between knots k and k+1 at normalized times s, (M, J), by Horner's rule."""
+    h = np.diff(t)[:, None]
+    dp = p[1:] - p[:-1]
+    v0, v1 = v[:-1] * h, v[1:] * h
+    a0, a1 = a[:-1] * h * h, a[1:] * h * h
+    coefficients = (p[:-1], v0, 0.5 * a0,
+                    0.5 * (20.0 * dp - 12.0 * v0 - 8.0 * v1 - 3.0 * a0 + a1),
+                    0.5 * (-30.0 * dp + 16.0 * v0 + 14.0 * v1 + 3.0 * a0 - 2.0 * a1),
+                    0.5 * (12.0 * dp - 6.0 * v0 - 6.0 * v1 - a0 + a1))
+    out = coefficients[-1][k]
+    for c in coefficients[-2::-1]:
+        out = out * s + c[k]
+    return out
 
 
 def from_cdr(data: bytes | memoryview, period: float, *, expected_joints: Sequence[str] = (),
