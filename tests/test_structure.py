@@ -256,6 +256,13 @@ def _cell_env(ws: Path) -> dict[str, str]:
     env['PYTHONPATH'] = os.pathsep.join(
         p for pkg in CELL_PACKAGES
         for p in (str(ws / 'build' / pkg), str(install / pkg / 'lib' / py / 'site-packages')))
+    # control_msgs is an interface package of the ROS install (ros-jazzy-control-msgs);
+    # here the main workspace builds it, so it stands in for the system's.
+    interfaces = ROOT / 'ros2_ws' / 'install' / 'control_msgs'
+    env['AMENT_PREFIX_PATH'] += os.pathsep + str(interfaces)
+    env['PYTHONPATH'] += os.pathsep + str(interfaces / 'lib' / py / 'site-packages')
+    env['LD_LIBRARY_PATH'] = os.pathsep.join(
+        [str(interfaces / 'lib'), *filter(None, [env.get('LD_LIBRARY_PATH')])])
     env['ROS_DOMAIN_ID'] = os.environ['ROS_DOMAIN_ID']     # the session's (tests/conftest.py)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     return env

@@ -58,6 +58,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from control_msgs.action import FollowJointTrajectory
 
 from .config import CompensatorConfig, ConfigError, validate
+from .downstream_node import LEAD, Downstream, Forwarded
 from .action_node import (ABORTED, CANCELED, SUCCEEDED, GoalRun, Request, Run, cdr_request,
                           check_joints, goal_request)
 from .feedback import FeedbackError, JointFeedback, path_violation
@@ -137,13 +138,13 @@ _PARAMS: dict[str, tuple[str, bool]] = {
     'resolution': (('resolution of the taught data [rad]: quantized to multiples of it '
                     'before the selection; 0.0 = off'), False),
     'output': ('stream (publish u every T) | trajectory (one goal to controller_action)',
-               False),
+               True),
     'command_topic': (('also publish u as std_msgs/Float64MultiArray here, in command_joints '
                        'order (e.g. /forward_position_controller/commands); empty = off'),
                       True),
     'command_joints': ("the controller's joints: the order of command_topic's data", False),
     'controller_action': ('downstream FollowJointTrajectory action of output: trajectory',
-                          False),
+                          True),
     'goal_tolerance': (('largest |r_end - y| at the end for success [rad], one or per '
                         'joint; 0 = off'), False),
     'goal_time': ('time after the end to meet goal_tolerance [s]; 0 = no limit', False),
@@ -191,6 +192,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self._calls = ExecutorCalls(self)
         self.goals_finished: dict[str, int] = {}
         self._goals: dict[bytes, GoalRun] = {}
+        self._forwarded: Forwarded | None = None
         self._create_entities()
         if self.cfg.autostart:
             self.trigger_configure()
@@ -211,6 +213,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         # The topic that commands the robot: the controller's when there is one. The
         # stream waits for its subscribers and ends when the last one is gone.
         self.robot_pub = self.controller_pub or self.command_pub
+        self.downstream = (Downstream(self, self.cfg.controller_action)
+                           if self.cfg.output == 'trajectory' else None)
         self.accepted_pub = self.create_publisher(JointTrajectory, '~/accepted', TAUGHT_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # raw: the CDR bytes are decoded on the worker thread into arrays
@@ -303,10 +307,11 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
 
     def busy(self) -> bool:
         """True while a trajectory is being prepared, streamed or awaits its goal check."""
-        worker, streamer = self._worker, self.streamer
+        worker, streamer, fwd = self._worker, self.streamer, self._forwarded
         run = self._run
         return bool((worker is not None and worker.is_alive())
                     or (streamer is not None and streamer.running)
+                    or (fwd is not None and not fwd.finished)
                     or (run is not None and run.request.goal is not None
                         and not run.request.goal.done))
 
@@ -364,7 +369,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         except ValueError as exc:  # TrajectoryError, FeedbackError, StartStateError, infeasible
             self._reject(str(exc), request)
             return None
-        run = Run(request, prep, tolerances, delay, order)
+        # The run keeps the request without its builder: that holds the message bytes.
+        run = Run(replace(request, build=_spent), prep, tolerances, delay, order)
         with self._lock:
             self.prepared, self._run = prep, run
             self._selection_status = _selection_status(prep)
@@ -401,7 +407,13 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self._publish_accepted(run)
 
     def _publish_accepted(self, run: Run) -> None:
-        """The accepted r[n] on the T grid, on ~/accepted (recorded; the report reads it)."""
+        """The accepted r[n] on the T grid, on ~/accepted (recorded; the report reads it).
+
+        Not for ``taught_data``: that message is on the graph (and in the bag)
+        already, and its history would keep a second copy of a long trajectory.
+        """
+        if run.request.source == 'taught_data':
+            return
         taught = run.prep.taught
         period_ns = round(taught.period * 1e9)
         times = round(taught.t_start * 1e9) + period_ns * np.arange(taught.n_samples,
@@ -431,8 +443,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         return CancelResponse.ACCEPT
 
     def _cancel(self, goal: GoalRun) -> None:
-        streamer = self.streamer
-        if streamer is not None and streamer.running:
+        streamer, fwd = self.streamer, self._forwarded
+        if (streamer is not None and streamer.running) or (fwd is not None and not fwd.finished):
             self.end_stream('goal canceled')      # the goal ends when the stop is streamed
             return
         if self._waiting_timer is not None:
@@ -571,6 +583,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         run = self._run
         if run is None or run.prep is not prep:     # prepared before this node kept runs
             return False, 'no valid trajectory prepared'
+        if self.downstream is not None:
+            return self._forward(run)
         with self._lock:
             self._rows, self._tail_start = prep.commands, prep.commands.shape[0]
             self.stop_plan, self._abort_reason, self._pending_abort = None, '', ''
@@ -676,6 +690,9 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         Returns (stopping, message). With ``wait`` the call returns once the
         stop has been streamed (or after its duration and 1 s more).
         """
+        fwd = self._forwarded
+        if fwd is not None and not fwd.finished:
+            return self._forward_stop(fwd, reason)
         streamer = self.streamer
         if streamer is None or not streamer.running:
             return False, 'not streaming'
@@ -713,6 +730,126 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             streamer.join(plan.duration + STOP_HOLD * cfg.period + 1.0)
         return True, message
 
+    # -- output: trajectory -------------------------------------------------------------
+    def _forward(self, run: Run) -> tuple[bool, str]:
+        """Send the prepared commands to the controller as one goal, after the start delay."""
+        assert self.downstream is not None
+        action = self.downstream.action
+        if not self.downstream.ready():
+            return False, f'controller_action {action} is not available'
+        prep = run.prep
+        fwd = Forwarded(prep.taught.joint_names, prep.commands, prep.config.period)
+        with self._lock:
+            self._stream_prep, self.stop_plan, self._abort_reason = prep, None, ''
+            self._rows, self._tail_start = prep.commands, prep.commands.shape[0]
+            self._forwarded, self.streamer = fwd, None
+        timer: list[Timer] = []
+
+        def send() -> None:
+            self.destroy_timer(timer[0])
+            if not fwd.stopping:
+                self.downstream.send(fwd, self._on_controller_feedback,  # type: ignore[union-attr]
+                                     self._on_controller_result)
+
+        self._calls.post(lambda: timer.append(self.create_timer(max(run.delay, 1e-3), send)))
+        message = f'forwarding {prep.commands.shape[0]} samples to {action}'
+        self.get_logger().info(message)
+        return True, message
+
+    def _on_controller_feedback(self, fwd: Forwarded, fb: Any) -> None:
+        run = self._run
+        names = list(fwd.names)
+        theirs = list(fb.joint_names)
+        if run is None or fwd is not self._forwarded or any(n not in theirs for n in names):
+            return
+        t = fb.desired.time_from_start
+        fwd.progress = round((t.sec + 1e-9 * t.nanosec) / fwd.period)
+        fwd.progress_at = time.monotonic()
+        y = np.asarray(fb.actual.positions, dtype=float)[[theirs.index(n) for n in names]]
+        r = run.prep.reference[min(fwd.progress, run.prep.reference.shape[0] - 1)]
+        if run.request.goal is not None:
+            out = FollowJointTrajectory.Feedback(joint_names=names)
+            out.header.stamp = self.get_clock().now().to_msg()
+            out.desired = JointTrajectoryPoint(positions=r.tolist(), time_from_start=t)
+            out.actual = JointTrajectoryPoint(positions=y.tolist(), time_from_start=t)
+            out.error = JointTrajectoryPoint(positions=(r - y).tolist(), time_from_start=t)
+            run.request.goal.handle.publish_feedback(out)
+        violation = path_violation(r, y, names, run.tolerances.path)
+        if violation is not None and not fwd.stopping:
+            self._abort_reason = str(violation)
+            self.get_logger().error(f'trajectory aborted, stopping: {violation}')
+            self._forward_stop(fwd, f'aborted: {violation}')
+
+    def _forward_stop(self, fwd: Forwarded, reason: str) -> tuple[bool, str]:
+        """Preempt the controller's goal by the commands just ahead of it and a stop."""
+        if fwd.stopping:
+            return True, 'already stopping'
+        prep = self._stream_prep
+        assert prep is not None and self.downstream is not None
+        cfg = prep.config
+        rows = fwd.rows
+        fwd.stop_reason = reason
+        if fwd.handle is None:              # nothing sent yet (start delay): nothing moved
+            fwd.stopping = True
+            self._calls.post(lambda: self._on_controller_result(fwd, 0, SUCCESSFUL, ''))
+            return True, 'stopped before the first sample'
+        n = fwd.sample_now(time.monotonic())
+        n_next = min(n + LEAD, rows.shape[0] - 1)
+        sent = rows[max(n_next + 1 - STOP_HISTORY, 0):n_next + 1]
+        plan = (plan_stop(sent, cfg.period, cfg.max_acceleration, kp=cfg.kp, kv=cfg.kv,
+                          w_max=cfg.w_max, hold=STOP_HOLD) if sent.shape[0] >= 2
+                else stop_profile(rows[0], np.zeros(rows.shape[1]), cfg.period,
+                                  cfg.max_acceleration))
+        self.stop_plan, self._tail_start = plan, n_next + 1
+        self.downstream.stop(fwd, np.vstack([rows[n + 1:n_next + 1], plan.positions]),
+                             self._on_controller_result)
+        message = (f'stopping: {n_next - n} more samples, then at rest in '
+                   f'{plan.duration * 1e3:.0f} ms')
+        self.get_logger().info(f'{reason}; {message}')
+        return True, message
+
+    def _on_controller_result(self, fwd: Forwarded, status: int, code: int, text: str) -> None:
+        from action_msgs.msg import GoalStatus
+
+        if fwd.finished:
+            return
+        fwd.finished = True
+        run = self._run
+        goal = run.request.goal if run is not None else None
+        action = self.downstream.action if self.downstream is not None else ''
+        if fwd.stopping:
+            self.get_logger().info(f'controller stopped ({fwd.stop_reason})')
+            if goal is not None and goal.cancel_requested:
+                self._finish_goal(goal, CANCELED, SUCCESSFUL,
+                                  'canceled: stopped with a controlled stop')
+            elif goal is not None:
+                self._finish_goal(goal, ABORTED, PATH_TOLERANCE_VIOLATED,
+                                  f'{fwd.stop_reason} (ended with a controlled stop)')
+        elif status == GoalStatus.STATUS_SUCCEEDED:
+            self.streams_completed += 1
+            self.get_logger().info(f'{action} executed the trajectory')
+            if goal is not None and run is not None:
+                self._check_goal(run, time.monotonic())
+        else:
+            self._abort_reason = f'{action}: {CODE_NAMES.get(code, code)} {text}'.strip()
+            self.get_logger().error(f'controller failed: {self._abort_reason}')
+            if goal is not None:
+                self._finish_goal(goal, ABORTED, code if code < 0 else PATH_TOLERANCE_VIOLATED,
+                                  self._abort_reason)
+        self._publish_diagnostics()
+
+    def _forward_rows(self, fwd: Forwarded) -> list[tuple[str, str]]:
+        if not fwd.finished:
+            state = 'stopping' if fwd.stopping else 'forwarding'
+        else:
+            state = 'stopped' if fwd.stopping or self._abort_reason else 'complete'
+        rows = [('state', state), ('output', 'trajectory'), ('total', str(fwd.rows.shape[0])),
+                ('controller progress', str(fwd.progress)),
+                ('streams completed', str(self.streams_completed))]
+        if fwd.stop_reason:
+            rows.append(('stop reason', fwd.stop_reason))
+        return rows
+
     def _on_stream_done(self, stats: StreamStats) -> None:
         self.last_stats = stats
         streamer = self.streamer
@@ -745,6 +882,9 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
     # -- diagnostics ----------------------------------------------------------------
     def stream_rows(self) -> list[tuple[str, str]]:
         """Stream timing and state as (key, value) strings."""
+        fwd = self._forwarded
+        if fwd is not None:
+            return self._forward_rows(fwd)
         streamer = self.streamer
         if streamer is None:
             return [('state', 'idle')]
@@ -803,6 +943,10 @@ def _selection_status(prep: Prepared) -> tuple[bytes, str, list[tuple[str, str]]
         return DiagnosticStatus.OK, text, summary_rows(prep)
     return (DiagnosticStatus.WARN, text + ' (exact check: saturation expected)',
             summary_rows(prep))
+
+
+def _spent(cfg: CompensatorConfig) -> Any:
+    raise RuntimeError('this request was prepared already')
 
 
 def _duration(seconds: float) -> Any:
