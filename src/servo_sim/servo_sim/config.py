@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, replace
 from numbers import Real
 from typing import Any, Literal, get_args
@@ -11,10 +12,14 @@ from ff_common.validation import check_nonnegative, check_positive
 
 from .drive import Plant
 
-__all__ = ['Mode', 'MODEL_FIELDS', 'PLANT_ARRAYS', 'ServoConfig', 'ServoConfigError', 'plant',
-           'validate']
+__all__ = ['CommandSource', 'Mode', 'MODEL_FIELDS', 'PLANT_ARRAYS', 'ServoConfig',
+           'ServoConfigError', 'drive_mode', 'plant', 'validate']
 
 Mode = Literal['lockstep', 'wall_clock']
+CommandSource = Literal['stream', 'forward', 'trajectory']
+
+#: A controller name: ROS name tokens, optionally joined by '/' (no leading '/').
+_CONTROLLER_NAME = re.compile(r'[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*\Z')
 
 #: Fields that change the drive's loop model: changed only while the drive is at rest.
 MODEL_FIELDS = ('kp', 'kv', 'w_max', 'period', 'plant_kp', 'plant_kv', 'coulomb_friction',
@@ -49,7 +54,25 @@ class ServoConfig:
     mode : {'lockstep', 'wall_clock'}
         'lockstep': one model step per received command (deterministic).
         'wall_clock': the drive's own T clock; a missing command holds the
-        last one, and the hold is counted.
+        last one, and the hold is counted. Applies to ``command_source``
+        'stream' only: the other sources always run on the drive's clock
+        (:func:`drive_mode`).
+    command_source : {'stream', 'forward', 'trajectory'}
+        What commands the drive (only that one is created, as a ros2_control
+        controller claims a joint's command interface): 'stream' the
+        JointState topic ``modified_taught_data``; 'forward'
+        std_msgs/Float64MultiArray on ``<forward_controller>/commands`` (a
+        forward_position_controller); 'trajectory' the
+        control_msgs/FollowJointTrajectory action
+        ``<trajectory_controller>/follow_joint_trajectory`` (a
+        joint_trajectory_controller).
+    forward_controller, trajectory_controller : str
+        The stand-in controllers' names (ROS name tokens, '/'-separated
+        namespaces allowed, no leading '/').
+    start_tolerance : float
+        Largest distance [rad] on any joint between a trajectory goal's
+        first point and the drive's current position command for the goal
+        to start (>= 0).
     qos_depth : int
         History depth of the command subscription and the outputs.
     joint_names : tuple of str
@@ -97,6 +120,43 @@ class ServoConfig:
     coulomb_friction: tuple[float, ...] = ()
     viscous_friction: tuple[float, ...] = ()
     feedback_resolution: float = 0.0
+    command_source: CommandSource = 'stream'
+    forward_controller: str = 'forward_position_controller'
+    trajectory_controller: str = 'joint_trajectory_controller'
+    start_tolerance: float = 0.01
+
+
+def drive_mode(cfg: ServoConfig) -> Mode:
+    """The mode the drive runs in: ``cfg.mode`` for the 'stream' source, else 'wall_clock'.
+
+    A forward_position_controller or a joint_trajectory_controller is not
+    lockstep: the drive takes the newest command (or the next trajectory
+    sample) at each tick of its own T clock, whatever ``mode`` says.
+
+    Examples
+    --------
+    >>> drive_mode(ServoConfig()), drive_mode(ServoConfig(command_source='forward'))
+    ('lockstep', 'wall_clock')
+    """
+    return cfg.mode if cfg.command_source == 'stream' else 'wall_clock'
+
+
+def _source_problems(cfg: ServoConfig) -> list[str]:
+    problems = []
+    if cfg.command_source not in get_args(CommandSource):
+        problems.append(f"command_source must be 'stream', 'forward' or 'trajectory', "
+                        f'got {cfg.command_source!r}')
+    for field in ('forward_controller', 'trajectory_controller'):
+        name = getattr(cfg, field)
+        if not isinstance(name, str) or not _CONTROLLER_NAME.match(name):
+            problems.append(f'{field} must be a controller name (letters, digits and _, '
+                            f"not starting with a digit; '/' between namespaces, no leading "
+                            f"'/'), got {name!r}")
+    try:
+        check_nonnegative('start_tolerance', cfg.start_tolerance)
+    except ValueError as exc:
+        problems.append(str(exc))
+    return problems
 
 
 def _joint_problems(cfg: ServoConfig) -> list[str]:
@@ -190,8 +250,10 @@ def validate(cfg: ServoConfig) -> ServoConfig:
         problems.append(f'qos_depth must be an integer >= 1, got {cfg.qos_depth!r}')
     problems += _joint_problems(cfg)
     problems += _plant_problems(cfg)
+    problems += _source_problems(cfg)
     if problems:
         raise ServoConfigError('; '.join(problems))
     floats: dict[str, Any] = {name: tuple(float(v) for v in getattr(cfg, name))
                               for name in ('initial_positions', *PLANT_ARRAYS)}
-    return replace(cfg, feedback_resolution=float(cfg.feedback_resolution), **floats)
+    return replace(cfg, feedback_resolution=float(cfg.feedback_resolution),
+                   start_tolerance=float(cfg.start_tolerance), **floats)
