@@ -51,7 +51,11 @@ def _duration(ns: int) -> Duration:
 
 def trajectory_points(names: tuple[str, ...], rows: NDArray[np.float64],
                       period: float, first: int = 1) -> JointTrajectory:
-    """A JointTrajectory of ``rows`` (M, J) [rad], point k at (k + first) T [s], stamp 0."""
+    """A JointTrajectory of ``rows`` (M, J) [rad], point k at (k + first) T [s], stamp 0.
+
+    With ``first`` > 0 a JTC moves from its current state to point 0 over
+    ``first`` T (it interpolates from where it is to the first point).
+    """
     step = round(period * 1e9)
     msg = JointTrajectory(joint_names=list(names))
     msg.points = [JointTrajectoryPoint(positions=row, time_from_start=_duration((k + first) * step))
@@ -67,18 +71,26 @@ class Forwarded:
     rows: NDArray[np.float64]
     period: float
     handle: Any = None
-    sent_at: float = 0.0
+    sent_ns: int = 0
     progress: int = 0               # the controller's last reported sample
-    progress_at: float = 0.0
+    progress_ns: int = 0            # when it was there [ns, system clock]
     stopping: bool = False
     stop_reason: str = ''
     stop_handle: Any = None
+    stop_refused: bool = False      # the controller refused the stop goal: canceled instead
     finished: bool = False
 
-    def sample_now(self, now: float) -> int:
-        """The sample the controller is at now, from its last feedback [index]."""
-        base, at = (self.progress, self.progress_at) if self.progress_at else (0, self.sent_at)
-        return min(base + int((now - at) / self.period), int(self.rows.shape[0]) - 1)
+    def sample_now(self, now_ns: int) -> int:
+        """The sample the controller is at ``now_ns`` [ns, system clock], from its last
+        feedback (or from the goal's sending, before any)."""
+        base, at = (self.progress, self.progress_ns) if self.progress_ns else (0, self.sent_ns)
+        return min(base + int((now_ns - at) * 1e-9 / self.period), int(self.rows.shape[0]) - 1)
+
+    def update(self, time_from_start_ns: int, stamp_ns: int) -> None:
+        """The controller reported sample time ``time_from_start_ns`` at ``stamp_ns``
+        (its feedback's header.stamp, as a JTC stamps it; 0: now)."""
+        self.progress = round(time_from_start_ns * 1e-9 / self.period)
+        self.progress_ns = stamp_ns or time.time_ns()
 
 
 class Downstream:
@@ -115,18 +127,19 @@ class Downstream:
         self.current = fwd
         goal = FollowJointTrajectory.Goal(
             trajectory=trajectory_points(fwd.names, fwd.rows, fwd.period, first=0))
-        fwd.sent_at = time.monotonic()
+        fwd.sent_ns = time.time_ns()
         future = self.client.send_goal_async(
             goal, feedback_callback=lambda m: on_feedback(fwd, m.feedback))
         future.add_done_callback(lambda f: self._accepted(fwd, f, False, on_result))
 
-    def stop(self, fwd: Forwarded, tail: NDArray[np.float64],
+    def stop(self, fwd: Forwarded, tail: NDArray[np.float64], lead: int,
              on_result: Callable[[Forwarded, int, int, str], None]) -> None:
-        """Preempt ``fwd`` with ``tail`` (the commands ahead of the controller, then the
-        stop), its first point one period after the controller receives it."""
+        """Preempt ``fwd`` with ``tail`` (a command ``lead`` samples ahead of the
+        controller, then the stop), its first point ``lead`` T after the controller
+        receives it: the controller joins it from where it is."""
         fwd.stopping = True
         goal = FollowJointTrajectory.Goal(
-            trajectory=trajectory_points(fwd.names, tail, fwd.period, first=1))
+            trajectory=trajectory_points(fwd.names, tail, fwd.period, first=lead))
         future = self.client.send_goal_async(goal)
         future.add_done_callback(lambda f: self._accepted(fwd, f, True, on_result))
 
@@ -135,6 +148,12 @@ class Downstream:
         from action_msgs.msg import GoalStatus
 
         handle = future.result()
+        if (handle is None or not handle.accepted) and is_stop and fwd.handle is not None:
+            # Last resort: the controller's own cancel (a JTC holds where it is). The
+            # original goal's end then ends the run.
+            fwd.stop_refused = True
+            fwd.handle.cancel_goal_async()
+            return
         if handle is None or not handle.accepted:
             on_result(fwd, GoalStatus.STATUS_ABORTED, FollowJointTrajectory.Result.INVALID_GOAL,
                       f'{self.action} rejected the {"stop" if is_stop else "trajectory"} goal')
@@ -149,7 +168,7 @@ class Downstream:
     @staticmethod
     def _done(fwd: Forwarded, wrapped: Any, is_stop: bool,
               on_result: Callable[[Forwarded, int, int, str], None]) -> None:
-        if fwd.stopping and not is_stop:
+        if fwd.stopping and not is_stop and not fwd.stop_refused:
             return                       # preempted by our own stop goal: its result counts
         result = wrapped.result
         on_result(fwd, int(wrapped.status), int(result.error_code), str(result.error_string))

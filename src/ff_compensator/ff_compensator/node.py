@@ -1,12 +1,43 @@
 """ROS 2 wiring of the feedforward compensator (``ros2 run ff_compensator node``).
 
-A managed (lifecycle) node. It takes a trajectory_msgs/JointTrajectory on
-``taught_data``, reads the robot's ``joint_states``, selects the pole and
-computes the modified taught data offline (:func:`ff_compensator.prepare.prepare`,
-from the robot's actual start state, on a worker thread so that the executor
-keeps answering), then streams one sensor_msgs/JointState per sample on
-``modified_taught_data`` every T from a deadline thread
-(:class:`ff_common.deadline.DeadlineStreamer`).
+A managed (lifecycle) node. It takes a trajectory_msgs/JointTrajectory, reads
+the robot's ``joint_states``, selects the pole and computes the modified taught
+data offline (:func:`ff_compensator.prepare.prepare`, from the robot's actual
+start state, on a worker thread so that the executor keeps answering), then
+hands u[n] to the robot.
+
+Inputs, as a ros2_control joint_trajectory_controller (JTC) offers them:
+
+* ``taught_data`` (reliable, transient_local: the planner's, latched);
+* ``~/joint_trajectory`` (reliable, volatile: any publisher, ``ros2 topic pub``);
+* the action ``~/follow_joint_trajectory`` (control_msgs/FollowJointTrajectory,
+  MoveIt's): the goal's path and goal tolerances and goal_time_tolerance are
+  honoured (position; 0 keeps the node's default, -1 erases it), feedback
+  (desired = r, actual = y, error = r - y) comes at 20 Hz, and the result
+  carries control_msgs' error codes with a text; cancel is a controlled stop.
+  A defect is answered with its code (the goal is accepted, then aborted), not
+  with a bare rejection; a goal is rejected only while the node is inactive.
+
+``header.stamp`` as a JTC reads it: zero starts now (after ``start_delay``), a
+future stamp is when the first sample is due, and a trajectory that ended
+before it arrived is refused (OLD_HEADER_TIMESTAMP). Off the T grid, the points
+are resampled as a JTC interpolates them (quintic, cubic, or linear with a
+warning: :func:`ff_common.taught.resample`). One trajectory at a time: while one
+is prepared or running, another is refused (a JTC would splice it in; a
+compensated motion cannot be switched without a plan) and the new goal ends
+INVALID_GOAL saying so.
+
+Outputs (``output``):
+
+* ``stream``: one sensor_msgs/JointState per sample on ``modified_taught_data``
+  every T from a deadline thread (:class:`ff_common.deadline.DeadlineStreamer`),
+  and, with ``command_topic``, std_msgs/Float64MultiArray in ``command_joints``
+  order (a forward_position_controller's ``joints``);
+* ``trajectory``: the whole of u as one goal to ``controller_action``
+  (:mod:`ff_compensator.downstream_node`).
+
+Every accepted trajectory from ``~/joint_trajectory`` or the action is
+published, on the T grid, on ``~/accepted`` (transient_local) for the recorder.
 
 The cell contract (DESIGN.md 3) it keeps:
 
@@ -16,7 +47,9 @@ The cell contract (DESIGN.md 3) it keeps:
   prepended);
 * while streaming, a watchdog ends the stream on stale feedback, a path error
   |r - y| beyond ``path_tolerance``, or the loss of every subscriber of the
-  command stream, with an ERROR on /diagnostics naming the cause;
+  topic that commands the robot (``command_topic`` if set, else
+  ``modified_taught_data``; ``wait_for_subscribers`` counts on the same
+  topic), with an ERROR on /diagnostics naming the cause;
 * every early end (``~/stop``, the watchdog, a stall under
   ``on_stall: abort``, deactivation, SIGINT/SIGTERM) is a controlled stop
   (:func:`ff_compensator.stopping.plan_stop`), never a frozen or jumping command.
@@ -763,8 +796,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         if run is None or fwd is not self._forwarded or any(n not in theirs for n in names):
             return
         t = fb.desired.time_from_start
-        fwd.progress = round((t.sec + 1e-9 * t.nanosec) / fwd.period)
-        fwd.progress_at = time.monotonic()
+        fwd.update(t.sec * 1_000_000_000 + t.nanosec,
+                   fb.header.stamp.sec * 1_000_000_000 + fb.header.stamp.nanosec)
         y = np.asarray(fb.actual.positions, dtype=float)[[theirs.index(n) for n in names]]
         r = run.prep.reference[min(fwd.progress, run.prep.reference.shape[0] - 1)]
         if run.request.goal is not None:
@@ -793,7 +826,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             fwd.stopping = True
             self._calls.post(lambda: self._on_controller_result(fwd, 0, SUCCESSFUL, ''))
             return True, 'stopped before the first sample'
-        n = fwd.sample_now(time.monotonic())
+        n = fwd.sample_now(time.time_ns())
         n_next = min(n + LEAD, rows.shape[0] - 1)
         sent = rows[max(n_next + 1 - STOP_HISTORY, 0):n_next + 1]
         plan = (plan_stop(sent, cfg.period, cfg.max_acceleration, kp=cfg.kp, kv=cfg.kv,
@@ -801,8 +834,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                 else stop_profile(rows[0], np.zeros(rows.shape[1]), cfg.period,
                                   cfg.max_acceleration))
         self.stop_plan, self._tail_start = plan, n_next + 1
-        self.downstream.stop(fwd, np.vstack([rows[n + 1:n_next + 1], plan.positions]),
-                             self._on_controller_result)
+        self.downstream.stop(fwd, np.vstack([rows[n_next:n_next + 1], plan.positions]),
+                             max(n_next - n, 1), self._on_controller_result)
         message = (f'stopping: {n_next - n} more samples, then at rest in '
                    f'{plan.duration * 1e3:.0f} ms')
         self.get_logger().info(f'{reason}; {message}')
@@ -817,6 +850,10 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         run = self._run
         goal = run.request.goal if run is not None else None
         action = self.downstream.action if self.downstream is not None else ''
+        if fwd.stopping and fwd.stop_refused:
+            fwd.stop_reason += (f'; {action} refused the stop goal, so its goal was canceled '
+                                f'(it holds where it was: not a controlled stop)')
+            self.get_logger().error(f'controller stopped: {fwd.stop_reason}')
         if fwd.stopping:
             self.get_logger().info(f'controller stopped ({fwd.stop_reason})')
             if goal is not None and goal.cancel_requested:

@@ -86,17 +86,18 @@ behind a ``joint_state_broadcaster``:
     :class:`~ff_common.taught.TrajectoryError`, or a tolerance naming no
     drive joint, aborts it with INVALID_GOAL and the message as
     error_string.
-  - The first point must lie within ``start_tolerance`` of the drive's
-    current position command on every joint, else the goal is aborted with
-    INVALID_GOAL naming the joint and the distance. A JTC would interpolate
-    from the current state; this stand-in is strict on purpose (it executes
-    exactly the samples it is given).
+  - A first point with ``time_from_start`` t0 > 0 is joined from the drive's
+    current position command by a linear approach over t0 (one sample per
+    tick), as a JTC joins it from its current state: this is how a
+    preempting goal continues a motion. A first point at 0 must lie within
+    ``start_tolerance`` of the current command on every joint, else the goal
+    is aborted with INVALID_GOAL naming the joint and the distance (a JTC
+    would jump to it; this stand-in refuses).
   - ``header.stamp`` (wall-clock time, like the drive's stamps): 0 = start
     now; in the future = start then; non-zero with the trajectory ending in
     the past = abort with OLD_HEADER_TIMESTAMP; in the past with the end still
     ahead = start now, from the first point (a JTC would skip the elapsed
-    part). A first point with ``time_from_start`` t0 > 0 starts t0 later; the
-    drive holds until then.
+    part).
   - Execution: one model step per drive tick, taking sample n as the
     command, publishing ``joint_states`` and ``control_input`` as for any
     step; the published states then equal
@@ -115,9 +116,9 @@ behind a ``joint_state_broadcaster``:
     and acceleration tolerances are not checked.
   - Cancel: the drive holds its current command (the last sample applied,
     as a JTC holds position) and the goal ends CANCELED.
-  - A new goal while one is active preempts it (as in a JTC) only if its
-    first point lies within ``start_tolerance`` of the current command;
-    otherwise the new goal is rejected and the active one goes on. A
+  - A new goal while one is active preempts it (as in a JTC) if its first
+    point is due after 0 (joined as above) or lies within ``start_tolerance``
+    of the current command; otherwise the new goal is rejected and the active one goes on. A
     preempted goal is aborted with INVALID_GOAL (the code a JTC gives it)
     and an error_string saying it was preempted.
   - After a goal the drive holds its last command and settles, then parks
@@ -184,7 +185,8 @@ from ff_common.taught import TrajectoryError, from_joint_trajectory
 
 from .config import MODEL_FIELDS, ServoConfig, ServoConfigError, drive_mode, plant, validate
 from .drive import REST_VELOCITY, Drive, DriveStep, commands_differ
-from .trajectory import (GoalRefused, Outcome, TrajectoryRun, first_point, start_problem,
+from .trajectory import (GoalRefused, Outcome, TrajectoryRun, first_point, join_first_point,
+                         start_problem,
                          start_time, tolerance_vector)
 
 __all__ = ['ServoSimNode', 'main']
@@ -656,6 +658,9 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
             problem = 'multi_dof_trajectory is not supported (joint trajectories only)'
         else:
             first = first_point(goal.trajectory, self.joint_names)
+            points = goal.trajectory.points
+            if points and ns_from_stamp(points[0].time_from_start) > 0:
+                first = None              # joined from the current command (as a JTC does)
             with self._lock:
                 if first is not None and self._run is not None and self._run.outcome is None:
                     problem = start_problem(first, self._command, self.joint_names,
@@ -698,17 +703,22 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
                                            max_samples=MAX_TRAJECTORY_SAMPLES)
         except TrajectoryError as exc:
             raise GoalRefused('invalid_goal', f'trajectory: {exc}') from None
-        start_ns = start_time(ns_from_stamp(goal.trajectory.header.stamp), taught.t_start,
-                              taught.duration, time.time_ns())
-        run = TrajectoryRun(goal_handle, taught.positions, start_ns, taught.period,
+        with self._lock:
+            command = np.array(self._command, dtype=float)
+        samples, t_start = join_first_point(taught.positions, taught.t_start, taught.period,
+                                            command)
+        start_ns = start_time(ns_from_stamp(goal.trajectory.header.stamp), t_start,
+                              taught.duration + taught.t_start - t_start, time.time_ns())
+        run = TrajectoryRun(goal_handle, samples, start_ns, taught.period,
                             tolerance_vector(goal.path_tolerance, 'path_tolerance', names),
                             tolerance_vector(goal.goal_tolerance, 'goal_tolerance', names),
                             ns_from_stamp(goal.goal_time_tolerance) / _NS, names,
-                            t_start=taught.t_start)
+                            t_start=t_start)
         old_wake = None
         with self._lock:
-            problem = start_problem(run.samples[0], self._command, names,
-                                    self.cfg.start_tolerance)
+            problem = ('' if taught.t_start > 0 else
+                       start_problem(run.samples[0], self._command, names,
+                                     self.cfg.start_tolerance))
             if problem:
                 raise GoalRefused('invalid_goal', problem)
             old = self._run

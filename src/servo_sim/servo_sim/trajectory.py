@@ -10,9 +10,12 @@ docstring of :mod:`servo_sim.node` lists them):
   (:func:`ff_common.taught.from_joint_trajectory`), and its samples are taken
   one per tick of the drive clock, from the first tick due at or after the
   start time (:func:`start_time`). Before that the drive holds.
-* The first sample must lie within ``start_tolerance`` of the drive's current
-  position command (:func:`start_problem`): a JTC would interpolate from the
-  current state; this stand-in refuses instead.
+* A first point due at time_from_start > 0 is joined from the drive's
+  current position command by a linear approach over that time
+  (:func:`join_first_point`), as a JTC joins it from its current state; this
+  is how a preempting goal continues a motion. A first point at 0 must lie
+  within ``start_tolerance`` of the current command (:func:`start_problem`):
+  a JTC would jump to it; this stand-in refuses instead.
 * ``path_tolerance`` (position entries > 0) is checked at every sample tick:
   |sample - y| above it aborts the goal. ``goal_tolerance`` (position entries
   > 0) is checked from the last sample's tick on, holding the last sample:
@@ -37,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ['OutcomeKind', 'Outcome', 'GoalRefused', 'Feedback', 'TrajectoryRun',
-           'tolerance_vector', 'start_time', 'start_problem', 'first_point',
+           'tolerance_vector', 'start_time', 'start_problem', 'first_point', 'join_first_point',
            'FEEDBACK_PERIOD']
 
 #: Feedback (and the execute coroutine's wake-up) period [s]: about 20 Hz.
@@ -122,6 +125,29 @@ def start_time(stamp_ns: int, t_start: float, duration: float, now_ns: int) -> i
             f'header.stamp {stamp_ns / _NS:.9f} s: the trajectory ended '
             f'{(now_ns - end_ns) / _NS:.3f} s ago (at {end_ns / _NS:.9f} s)'))
     return max(stamp_ns, now_ns) + round(t_start * _NS)
+
+
+def join_first_point(samples: NDArray[np.float64], t_start: float, period: float,
+                     command: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
+    """A trajectory whose first point is due ``t_start`` > 0 [s] after its start, joined
+    from the drive's current ``command`` (J,) [rad] as a JTC joins it from its state.
+
+    Returns the samples [rad] with the linear approach prepended (one per tick
+    T = ``period`` [s] before the first point) and the time of the new first
+    sample [s] (one tick). A trajectory that starts at 0 is returned unchanged.
+
+    Examples
+    --------
+    >>> s, t = join_first_point(np.array([[1.0], [1.0]]), 0.008, 0.002, np.array([0.0]))
+    >>> s.ravel().tolist(), t
+    ([0.25, 0.5, 0.75, 1.0, 1.0], 0.002)
+    """
+    k = round(t_start / period)
+    if k < 1:
+        return samples, t_start
+    frac = (np.arange(1, k, dtype=float) / k)[:, None]
+    ramp = command + frac * (samples[0] - command)
+    return np.vstack([ramp, samples]), period
 
 
 def start_problem(first: NDArray[np.float64], command: NDArray[np.float64],
