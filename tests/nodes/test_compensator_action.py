@@ -251,7 +251,8 @@ def test_joint_trajectory_topic_takes_a_default_qos_publisher(graph):
     pub.publish(sparse_goal(order=CONTROLLER, derivatives=False).trajectory)
     wait_for(lambda: cell.comp.streams_completed == 1, timeout=20, what='the stream')
     assert cell.comp.prepared.taught.interpolation == 'linear'   # positions only: warned
-    assert len(cell.commands) == cell.comp.prepared.commands.shape[0]
+    wait_for(lambda: len(cell.commands) == cell.comp.prepared.commands.shape[0],
+             what='every command')
 
 
 def test_a_future_stamp_is_when_the_first_sample_is_due(graph):
@@ -268,3 +269,28 @@ def test_a_future_stamp_is_when_the_first_sample_is_due(graph):
     future = handle.get_result_async()
     wait_for(future.done, timeout=20, what='the goal result')
     assert future.result().result.error_code == Result.SUCCESSFUL
+
+
+def test_latched_taught_data_starts_on_receipt_whatever_its_stamp(graph):
+    """taught_data's stamp is when it was planned (a late joiner gets it long after): it is
+    no start time there, unlike on ~/joint_trajectory, where an ended one is refused."""
+    from ff_compensator.node import TAUGHT_QOS
+
+    cell = _cell(graph)
+    probe = graph.node('planner')
+    traj = sparse_goal(order=CONTROLLER).trajectory
+    traj.header.stamp.sec = 1                       # 1970: long ended
+    latched = probe.create_publisher(JointTrajectory, 'taught_data', TAUGHT_QOS)
+    wait_for(lambda: latched.get_subscription_count() >= 1, what='taught_data matched')
+    latched.publish(traj)
+    wait_for(lambda: cell.comp.streams_completed == 1, timeout=20, what='the stream')
+    topic = probe.create_publisher(JointTrajectory, '/ff_compensator/joint_trajectory', 10)
+    wait_for(lambda: topic.get_subscription_count() >= 1, what='the topic matched')
+    wait_for(lambda: not cell.comp.busy(), what='the node idle')
+    cell.follow = False
+    cell.robot.positions = list(_profile(np.zeros(1))[0][0])      # back at the start
+    time.sleep(0.1)
+    topic.publish(traj)
+    wait_for(lambda: 'send stamp 0 to start now' in cell.comp._selection_status[1],
+             what='the refusal')
+    assert cell.comp.streams_completed == 1

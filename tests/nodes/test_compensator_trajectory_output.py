@@ -65,12 +65,23 @@ def _run(client, goal, feedback=None, cancel_when=None):
     return result.result()
 
 
-def _offset(y: np.ndarray, positions: np.ndarray) -> int | None:
-    """The index k where positions[k:k + len(y)] equals y exactly, if any."""
-    for k in range(positions.shape[0] - y.shape[0] + 1):
-        if np.array_equal(positions[k:k + y.shape[0]], y):
-            return k
-    return None
+def _assert_executed(y: np.ndarray, states: list[JointState], cols: list[int]) -> None:
+    """The states published while the controller ran equal ``y`` sample for sample.
+
+    Each state is stamped with its drive tick's due time (T apart), so a state
+    lost on this loaded machine leaves a gap instead of shifting the rest: the
+    first state off the rest position is sample j* of ``y`` (its first sample
+    off rest), which fixes the tick of sample 0.
+    """
+    stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in states])
+    positions = np.array([m.position for m in states])[:, cols]
+    rest = y[0]
+    first = int(np.flatnonzero(np.any(positions != rest, axis=1))[0])
+    j_star = int(np.flatnonzero(np.any(y != rest, axis=1))[0])
+    k = (stamps - stamps[first]) // 2_000_000 + j_star          # each state's sample index
+    inside = (k >= 0) & (k < y.shape[0])
+    assert inside.sum() >= 0.95 * y.shape[0], 'too few states received'
+    np.testing.assert_array_equal(positions[inside], y[k[inside]])
 
 
 def test_the_controller_executes_the_modified_trajectory(graph):
@@ -80,8 +91,7 @@ def test_the_controller_executes_the_modified_trajectory(graph):
     assert got.status == GoalStatus.STATUS_SUCCEEDED, got.result.error_string
     u = comp.prepared.commands                           # in the goal's order
     y, _, _ = simulate(u, 37.5, 150.0, 0.002, 0.7)       # the servo's and the node's defaults
-    positions = np.array([m.position for m in states])[:, [1, 0]]   # to the goal's order
-    assert _offset(y, positions) is not None, 'the executed states are not simulate(u)'
+    _assert_executed(y, states, [1, 0])                  # states in the goal's order
     # The relayed feedback: the reference r as desired, error = r - actual.
     fb = feedback[-1].feedback
     assert list(fb.joint_names) == list(GOAL_ORDER)

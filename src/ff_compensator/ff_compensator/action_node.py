@@ -136,7 +136,10 @@ def cdr_request(source: str, data: bytes) -> Request:
         return from_cdr(data, cfg.period, expected_joints=cfg.joint_names,
                         max_samples=cfg.max_samples)
 
-    return Request(source, build, tuple(names), stamp_ns=stamp)
+    # taught_data is latched: its stamp says when it was planned, and a compensator
+    # that joins late receives it long after, so it starts on receipt. The stamp is
+    # a start time (as a JTC reads it) on ~/joint_trajectory only.
+    return Request(source, build, tuple(names), stamp_ns=0 if source == 'taught_data' else stamp)
 
 
 def _entries(tolerances: Sequence[Any]) -> tuple[Tolerance, ...]:

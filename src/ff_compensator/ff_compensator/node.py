@@ -18,7 +18,9 @@ Inputs, as a ros2_control joint_trajectory_controller (JTC) offers them:
   A defect is answered with its code (the goal is accepted, then aborted), not
   with a bare rejection; a goal is rejected only while the node is inactive.
 
-``header.stamp`` as a JTC reads it: zero starts now (after ``start_delay``), a
+``header.stamp`` as a JTC reads it (on ``~/joint_trajectory`` and goals; the
+latched ``taught_data`` starts on receipt, its stamp is when it was planned):
+zero starts now (after ``start_delay``), a
 future stamp is when the first sample is due, and a trajectory that ended
 before it arrived is refused (OLD_HEADER_TIMESTAMP). Off the T grid, the points
 are resampled as a JTC interpolates them (quintic, cubic, or linear with a
