@@ -54,6 +54,12 @@ $(WS)/install/.build.stamp: $(VENV)/.requirements.stamp $(PKG_SOURCES)
 demo: build
 	$(RUN) ros2 run ff_bringup demo
 
+# The compensator in a simulated cell (docs/cell.md): servo_sim as a forward_position_controller's
+# drives, a MoveIt-like FollowJointTrajectory goal to the compensator's action, then the report.
+.PHONY: demo-cell
+demo-cell: build
+	$(RUN) ros2 run ff_bringup demo --cell
+
 # ruff (style and bug patterns), mypy (strict for ff_common and the numerical cores, see
 # pyproject.toml) and the function-length limit; `make test` runs it first.
 lint: setup
@@ -73,6 +79,7 @@ bench: build
 	$(RUN) python bench/bench_cdr.py
 	$(RUN) python bench/bench_selection.py
 	$(RUN) python bench/bench_startup.py
+	$(RUN) python bench/bench_cell.py
 
 table1: build
 	$(RUN) ros2 run ff_bringup table1

@@ -10,7 +10,10 @@ Conventions of a pipeline bag:
   ``/taught_data`` (trajectory_msgs/JointTrajectory), ``/reference_path``
   (nav_msgs/Path), ``/modified_taught_data``, ``/joint_states``,
   ``/control_input`` (sensor_msgs/JointState, w in the velocity field),
-  ``/diagnostics`` and ``/parameter_events``.
+  ``/diagnostics`` and ``/parameter_events``. A cell run (no planner) has
+  ``/ff_compensator/accepted`` (trajectory_msgs/JointTrajectory: the r[n] the
+  compensator accepted, whatever its input) in place of ``/taught_data``, and
+  the forward controller's ``/forward_position_controller/commands``.
 * ``custom_data`` in metadata.yaml holds the run's configuration:
   ``ff_pipeline.parameters`` (JSON: node name -> parameter -> value),
   ``ff_pipeline.selection`` (JSON: the compensator's last selection summary),
@@ -34,14 +37,18 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
                                 QosReliability, QosTime)
 from rosbags.typesys import Stores, get_typestore
 
-__all__ = ['TYPESTORE', 'DEFAULT_TOPICS', 'CUSTOM_KEYS', 'qos_from_rclpy', 'BagError',
-           'default_bag_path', 'message_class']
+__all__ = ['TYPESTORE', 'DEFAULT_TOPICS', 'ACCEPTED_TOPIC', 'CUSTOM_KEYS', 'qos_from_rclpy',
+           'BagError', 'default_bag_path', 'message_class']
 
 #: Jazzy's message definitions (rosbag2 metadata version 9 stores their RIHS01 hashes).
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 DEFAULT_TOPICS = ('/taught_data', '/reference_path', '/modified_taught_data',
                   '/joint_states', '/control_input', '/diagnostics', '/parameter_events')
+
+#: The compensator's accepted trajectory (reliable, transient_local): r of a run without
+#: a planner, e.g. a goal sent to its action.
+ACCEPTED_TOPIC = '/ff_compensator/accepted'
 
 CUSTOM_KEYS = {
     'parameters': 'ff_pipeline.parameters',

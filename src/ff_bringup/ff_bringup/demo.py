@@ -7,20 +7,28 @@ Cartesian errors, peak |w|, saturated samples and the bag's path.
 
 Exit code 0 only if the run completed with every sample delivered (the
 bag holds N commands and N servo answers for N taught samples).
+
+``--cell`` (``make demo-cell``) runs the compensator as a cell does instead
+(:func:`ff_bringup.pipeline.run_cell`, docs/cell.md): servo_sim as a
+forward_position_controller's drives, and ``send_goal`` in place of the
+planner, sending the taught data as a MoveIt-like FollowJointTrajectory goal
+to the compensator's action. It then writes the report into the bag
+(``ros2 run ff_bringup report``: figures, report.txt, report.json) and prints
+it. Exit code 0 only if the goal SUCCEEDED.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from numpy.typing import NDArray
 
 from .bag import default_bag_path
 from .cli import command_line, strip_ros_args
-from .pipeline import PipelineResult, run_pipeline
+from .pipeline import PipelineResult, run_cell, run_pipeline
 from .run_data import RunData, RunMetrics, evaluate, load_run
 
 __all__ = ['main', 'format_report']
@@ -48,7 +56,23 @@ def _parse(argv: Sequence[str] | None) -> argparse.Namespace:
                         help='planner scenario YAML (default: the paper reference scenario)')
     parser.add_argument('--timeout', type=float, default=120.0,
                         help='abandon the run after this many seconds (default 120)')
+    cell = parser.add_argument_group(
+        'cell run', 'the compensator commanding a (simulated) forward_position_controller, '
+                    'driven by a MoveIt-like FollowJointTrajectory goal (docs/cell.md)')
+    cell.add_argument('--cell', action='store_true',
+                      help='send the scenario as a goal to /ff_compensator/follow_joint_trajectory '
+                           '(ros2 run ff_bringup send_goal) instead of running the planner; '
+                           'then write the report into the bag')
+    cell.add_argument('--points', type=int, default=20, metavar='K',
+                      help='with --cell: points of the goal (default 20)')
+    cell.add_argument('--shuffle-joints', action='store_true',
+                      help='with --cell: name the goal\'s joints in another order than the '
+                           'controller\'s')
     args = parser.parse_args(argv)
+    if not args.cell and (args.shuffle_joints or args.points != 20):
+        parser.error('--points and --shuffle-joints need --cell')
+    if args.points < 2:
+        parser.error(f'--points must be at least 2, got {args.points}')
     if args.pole > 0:
         parser.error(f'--pole must be < 0 (or 0 to select), got {args.pole}')
     if not args.w_max > 0:
@@ -122,10 +146,36 @@ def format_report(run: RunData, metrics: RunMetrics, result: PipelineResult | No
     return '\n'.join(lines)
 
 
+def _cell(args: argparse.Namespace, bag: str, comp: dict[str, Any],
+          progress: Callable[[str], None], tty: bool) -> int:
+    """The cell run of ``--cell``: run_cell, then the bag's report; the exit code."""
+    from .report import write_report
+
+    goal = ['--points', str(args.points), *(['--shuffle-joints'] if args.shuffle_joints else [])]
+    print(f'running the reference scenario as a goal to the compensator\'s action -> {bag}',
+          file=sys.stderr)
+    result = run_cell(bag, compensator=comp, servo={'w_max': args.w_max}, goal_args=goal,
+                      scenario=args.scenario, timeout=args.timeout, progress=progress)
+    if tty:
+        print(file=sys.stderr)
+    if result.error:
+        print(f'error: {result.error}', file=sys.stderr)
+    try:
+        text, _ = write_report(bag, command=f'ros2 run ff_bringup demo --cell --output {bag}')
+    except Exception as exc:  # reported, never a traceback
+        print(f'error: no usable bag at {bag}: {type(exc).__name__}: {exc}', file=sys.stderr)
+        return 1
+    print(text)
+    print(f'goal: {result.goal or "no result"}')
+    ok = result.completed and not result.error
+    print('result: ' + ('OK, the goal SUCCEEDED' if ok else 'FAILED, the goal did not succeed'))
+    return 0 if ok else 1
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run ff_bringup demo``."""
     args = _parse(strip_ros_args(command_line(argv)))
-    bag = args.output or default_bag_path('demo')
+    bag = args.output or default_bag_path('cell' if args.cell else 'demo')
     comp: dict[str, Any] = {'selection': args.selection, 'discretization': args.discretization,
                             'pole': args.pole, 'w_max': args.w_max}
     planner = {'scenario': args.scenario} if args.scenario else {}
@@ -135,6 +185,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(('\r' if tty else '') + '  ' + line, end='' if tty else '\n', file=sys.stderr,
               flush=True)
 
+    if args.cell:
+        return _cell(args, bag, comp, progress, tty)
     print(f'running the reference scenario -> {bag}', file=sys.stderr)
     result = run_pipeline(bag, compensator=comp, servo={'w_max': args.w_max}, planner=planner,
                           timeout=args.timeout, progress=progress)

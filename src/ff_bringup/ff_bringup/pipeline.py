@@ -6,6 +6,13 @@ before the stream starts), follows the run on /diagnostics and
 /control_input, and stops every process cleanly once the compensator reports
 its stream complete and the servo has answered every sample. The demo,
 ``make table1`` and the pipeline tests use it.
+
+:func:`run_cell` runs the compensator as a cell runs it (docs/cell.md): the
+servo simulator stands in for a ros2_control forward_position_controller,
+and ``send_goal`` sends the taught data as a MoveIt-like FollowJointTrajectory
+goal to the compensator's action instead of the planner; the run ends with
+the goal's result. :func:`cell_specs` is its processes, and those of
+``ros2 launch ff_bringup cell.launch.py``: one source for both.
 """
 
 from __future__ import annotations
@@ -16,13 +23,14 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeAlias
 
-__all__ = ['NodeSpec', 'PipelineResult', 'run_pipeline', 'executable', 'ros_args',
-           'fresh_domain_env', 'foreign_pipeline', 'PIPELINE_NODES', 'PIPELINE_TOPICS']
+__all__ = ['NodeSpec', 'PipelineResult', 'run_pipeline', 'run_cell', 'cell_specs', 'executable',
+           'ros_args', 'fresh_domain_env', 'foreign_pipeline', 'PIPELINE_NODES',
+           'PIPELINE_TOPICS', 'COMMAND_SOURCES', 'FORWARD_COMMANDS', 'CONTROLLER_ACTION']
 
 
 def executable(package: str, name: str) -> str:
@@ -68,12 +76,14 @@ def fresh_domain_env(base: Mapping[str, str] | None = None) -> dict[str, str]:
 
 @dataclass(frozen=True)
 class NodeSpec:
-    """One process of the pipeline."""
+    """One process of the pipeline: ``executable`` of ``package`` as node ``name``, with
+    command-line ``args`` before its ROS ``params``."""
 
     name: str
     package: str
     executable: str
     params: Mapping[str, Any] = field(default_factory=dict)
+    args: tuple[str, ...] = ()
 
 
 @dataclass
@@ -92,6 +102,8 @@ class PipelineResult:
     error: str = ''
     returncodes: dict[str, int | None] = field(default_factory=dict)
     elapsed: float = 0.0
+    #: A cell run's goal result, as send_goal printed it ('result: SUCCEEDED, ...').
+    goal: str = ''
 
 
 #: Subscriptions that must exist before the run is triggered: the servo and the
@@ -253,19 +265,20 @@ def _specs(bag: Path, compensator: Mapping[str, Any] | None, servo: Mapping[str,
 
 
 def _start_all(specs: list[NodeSpec], procs: Processes, monitor: _Monitor, logs: Path,
-               env: Mapping[str, str]) -> str:
+               env: Mapping[str, str], *, trigger: str = 'trajectory_planner',
+               ready: Mapping[str, int] = READY_SUBSCRIBERS) -> str:
     """Start ``specs`` in order into ``procs``; '' or why the run cannot start."""
     for spec in specs:
-        if spec.name == 'trajectory_planner':
-            # The planner triggers the run: start it only once the recorder (and the
-            # servo) subscribe to everything the stream produces, or the bag would
-            # miss the first samples of a topic discovered late.
-            error = monitor.wait_for_subscribers(READY_SUBSCRIBERS, timeout=30.0)
+        if spec.name == trigger:
+            # The planner (the goal client) triggers the run: start it only once the
+            # recorder (and the servo) subscribe to everything the stream produces, or
+            # the bag would miss the first samples of a topic discovered late.
+            error = monitor.wait_for_subscribers(ready, timeout=30.0)
             if error:
                 return error
         out = open(logs / f'{spec.name}.log', 'wb')  # noqa: SIM115 - closed by the child
         procs[spec.name] = subprocess.Popen(
-            [executable(spec.package, spec.executable), *ros_args(spec.params)],
+            [executable(spec.package, spec.executable), *spec.args, *ros_args(spec.params)],
             env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True)
         out.close()
     return ''
@@ -358,7 +371,19 @@ def run_pipeline(bag: str | Path, *, compensator: Mapping[str, Any] | None = Non
     FileExistsError
         ``bag`` exists.
     """
-    bag = Path(bag)
+    return _run(Path(bag), _specs(Path(bag), compensator, servo, planner), _follow,
+                timeout=timeout, log_dir=log_dir, env=env, progress=progress)
+
+
+#: Signature of the functions that follow a run until it ends (_follow, _follow_goal).
+Follow: TypeAlias = Callable[..., None]
+
+
+def _run(bag: Path, specs: list[NodeSpec], follow: Follow, *, timeout: float,
+         log_dir: str | Path | None, env: Mapping[str, str] | None,
+         progress: Callable[[str], None] | None, trigger: str = 'trajectory_planner',
+         ready: Mapping[str, int] = READY_SUBSCRIBERS) -> PipelineResult:
+    """Start ``specs`` (``trigger`` once ``ready``), ``follow`` the run, stop every process."""
     if bag.exists():
         raise FileExistsError(f'bag directory already exists: {bag}')
     env = fresh_domain_env(env)
@@ -370,8 +395,8 @@ def run_pipeline(bag: str | Path, *, compensator: Mapping[str, Any] | None = Non
     t_start = time.monotonic()
     try:
         result.error = _domain_in_use(monitor, env) or _start_all(
-            _specs(bag, compensator, servo, planner), procs, monitor, logs, env)
-        _follow(result, monitor, procs, t_start=t_start, timeout=timeout, progress=progress)
+            specs, procs, monitor, logs, env, trigger=trigger, ready=ready)
+        follow(result, monitor, procs, t_start=t_start, timeout=timeout, progress=progress)
         monitor.spin_for(0.5)    # let the recorder take the last samples
     finally:
         if procs:
@@ -385,6 +410,173 @@ def run_pipeline(bag: str | Path, *, compensator: Mapping[str, Any] | None = Non
     if result.returncodes.get('recorder') not in (0, None) and not result.error:
         result.error = f'recorder exited with {result.returncodes["recorder"]} (logs in {logs})'
     return result
+
+
+# ---------------------------------------------------------------------------------------
+# the cell run (docs/cell.md)
+
+#: How the simulated drives take the compensator's output (servo_sim's ``command_source``).
+COMMAND_SOURCES = ('forward', 'trajectory', 'stream')
+#: A ros2_control forward_position_controller's command topic (Float64MultiArray).
+FORWARD_COMMANDS = '/forward_position_controller/commands'
+#: A ros2_control joint_trajectory_controller's action (the compensator's ``output: trajectory``).
+CONTROLLER_ACTION = '/joint_trajectory_controller/follow_joint_trajectory'
+#: The nodes whose parameters a cell bag stores (no planner in a cell).
+CELL_NODES = ('ff_compensator', 'servo_sim')
+#: The compensator's feedback_timeout in the simulated cell [s]. The stand-in drives are
+#: a Python process that broadcasts joint_states on its own 2 ms clock; on a loaded
+#: machine (2 cores, five processes of the run) that broadcast was seen to pause 0.105 s,
+#: which the default 0.1 s takes for lost feedback and stops. A real cell keeps 0.1 s.
+SIM_FEEDBACK_TIMEOUT = 0.5
+#: Subscriptions before the goal is sent: the recorder on the command stream and on
+#: the servo's outputs, servo and recorder on the forward controller's commands, the
+#: recorder and the compensator on joint_states (the compensator refuses a goal for
+#: joints it has not heard).
+CELL_READY_SUBSCRIBERS = {'/modified_taught_data': 1, FORWARD_COMMANDS: 2, '/joint_states': 2,
+                          '/control_input': 1}
+
+
+def _cell_wiring(command_source: str, joints: list[str]) -> dict[str, Any]:
+    """Compensator parameters that command simulated drives on ``command_source``."""
+    if command_source == 'forward':
+        return {'command_topic': FORWARD_COMMANDS, 'command_joints': list(joints)}
+    if command_source == 'trajectory':
+        return {'output': 'trajectory', 'controller_action': CONTROLLER_ACTION}
+    return {}
+
+
+def cell_specs(bag: str | Path = '', *, use_sim: bool = True, command_source: str = 'forward',
+               record: bool = True, robot: Mapping[str, Any] | None = None,
+               compensator: Mapping[str, Any] | None = None,
+               servo: Mapping[str, Any] | None = None) -> list[NodeSpec]:
+    """The processes of a cell, in start order: ``run_cell``'s and ``cell.launch.py``'s.
+
+    Parameters
+    ----------
+    bag : path
+        The recorder's ``output`` ('' = the recorder's default, ``bags/run_<UTC time>``).
+    use_sim : bool
+        Start servo_sim as the cell's drives, taking commands from ``command_source``, and
+        wire the compensator to it (with :data:`SIM_FEEDBACK_TIMEOUT`). Without it, the
+        compensator's wiring to the real controllers comes from its parameters file
+        alone (``compensator``).
+    command_source : {'forward', 'trajectory', 'stream'}
+        With ``use_sim``: a forward_position_controller's commands (the compensator's
+        ``command_topic`` with ``command_joints`` = the drive's joints), a
+        joint_trajectory_controller's action (``output: trajectory``), or the
+        compensator's own stream (``modified_taught_data``, lockstep as the demo).
+    record : bool
+        Start the recorder (also recording /ff_compensator/accepted and the forward
+        controller's commands).
+    robot : mapping, optional
+        servo_sim's ``joint_names`` and ``initial_positions`` (default: at rest on r[0]
+        of the reference scenario).
+    compensator, servo : mapping, optional
+        Parameters that override the ones above.
+
+    Returns
+    -------
+    list of NodeSpec
+        servo_sim (with ``use_sim``), the recorder (with ``record``), ff_compensator.
+    """
+    from .bag import ACCEPTED_TOPIC, DEFAULT_TOPICS
+
+    if command_source not in COMMAND_SOURCES:
+        raise ValueError(f'command_source must be one of {", ".join(COMMAND_SOURCES)}, '
+                         f'got {command_source!r}')
+    specs = []
+    wiring: dict[str, Any] = {}
+    if use_sim:
+        at = dict(robot) if robot is not None else _robot_at_start(None)
+        mode = 'lockstep' if command_source == 'stream' else 'wall_clock'
+        specs.append(NodeSpec('servo_sim', 'servo_sim', 'node', {
+            'command_source': command_source, 'mode': mode, **at, **(servo or {})}))
+        wiring = {'feedback_timeout': SIM_FEEDBACK_TIMEOUT,
+                  **_cell_wiring(command_source, list(at['joint_names']))}
+    if record:
+        topics = [*DEFAULT_TOPICS, ACCEPTED_TOPIC, FORWARD_COMMANDS]
+        specs.append(NodeSpec('recorder', 'ff_bringup', 'record', {
+            **({'output': str(bag)} if str(bag) else {}), 'topics': topics,
+            'nodes': list(CELL_NODES)}))
+    specs.append(NodeSpec('ff_compensator', 'ff_compensator', 'node', {
+        'start': 'on_taught_data', **wiring, **(compensator or {})}))
+    return specs
+
+
+def _goal_line(log: Path) -> str:
+    """The last ``result:`` line of the goal client's log ('' if none)."""
+    try:
+        lines = log.read_text(encoding='utf-8', errors='replace').splitlines()
+    except OSError:
+        return ''
+    return next((line for line in reversed(lines) if line.startswith('result:')), '')
+
+
+def _follow_goal(result: PipelineResult, monitor: _Monitor, procs: Processes, *,
+                 t_start: float, timeout: float,
+                 progress: Callable[[str], None] | None) -> None:
+    """Spin the monitor until send_goal exits with the goal's result, a process dies or
+    the run times out; fill ``result``."""
+    logs = result.log_dir
+    last_report = 0.0
+    while not result.error and time.monotonic() - t_start < timeout:
+        monitor.spin_for(0.1)
+        s = monitor.stream
+        result.total, result.published = int(s.get('total', 0) or 0), int(
+            s.get('published', 0) or 0)
+        result.answered = monitor.answered
+        code = procs['send_goal'].poll()
+        if code is not None:
+            result.goal = _goal_line(logs / 'send_goal.log')
+            result.completed = code == 0
+            if code != 0:
+                cause = f'; {monitor.errors[-1]}' if monitor.errors else ''
+                result.error = (f'the goal did not succeed: {result.goal or f"exit code {code}"}'
+                                f'{cause} (logs in {logs})')
+            break
+        dead = [n for n, p in procs.items() if p.poll() is not None]
+        if dead:
+            result.error = f'process exited early: {", ".join(dead)} (logs in {logs})'
+            break
+        if progress is not None and time.monotonic() - last_report > 0.5:
+            last_report = time.monotonic()
+            progress(f'{s.get("state", "waiting"):>9}: {result.published}/'
+                     f'{result.total or "?"} samples streamed, goal pending')
+    else:
+        if not result.error:
+            result.error = f'timed out after {timeout:.0f} s (logs in {logs})'
+    s = monitor.stream
+    result.late = int(s.get('late', 0) or 0)
+    result.max_lateness_ms = float(s.get('max lateness [ms]', 0.0) or 0.0)
+    result.p99_lateness_ms = float(s.get('p99 lateness [ms]', 0.0) or 0.0)
+
+
+def run_cell(bag: str | Path, *, compensator: Mapping[str, Any] | None = None,
+             servo: Mapping[str, Any] | None = None, goal_args: Sequence[str] = (),
+             scenario: str = '', timeout: float = 120.0, log_dir: str | Path | None = None,
+             env: Mapping[str, str] | None = None,
+             progress: Callable[[str], None] | None = None) -> PipelineResult:
+    """The compensator in a simulated cell, driven by a MoveIt-like goal, until its result.
+
+    Starts servo_sim as a forward_position_controller's drives (``command_source:
+    forward``, at rest on r[0] of the reference scenario), the recorder, the compensator
+    (``command_topic`` = /forward_position_controller/commands, ``command_joints`` = the
+    drive's joints) (:func:`cell_specs`), then ``ros2 run ff_bringup send_goal`` with
+    ``goal_args``, which sends the taught data as a FollowJointTrajectory goal to
+    /ff_compensator/follow_joint_trajectory. The run completes when send_goal exits:
+    ``completed`` is true only if the goal SUCCEEDED, ``goal`` is its result line.
+
+    Parameters are as :func:`run_pipeline`'s; ``goal_args`` are send_goal's options
+    (e.g. ``['--points', '30', '--shuffle-joints']``); ``scenario`` is the planner
+    scenario YAML sent (default: the reference scenario), the drive at rest on its r[0].
+    """
+    bag = Path(bag)
+    robot = _robot_at_start({'scenario': scenario} if scenario else None)
+    goal = [*goal_args, *(['--scenario', scenario] if scenario else [])]
+    specs = [*cell_specs(bag, robot=robot, compensator=compensator, servo=servo),
+             NodeSpec('send_goal', 'ff_bringup', 'send_goal', args=tuple(goal))]
+    return _run(bag, specs, _follow_goal, timeout=timeout, log_dir=log_dir, env=env,
+                progress=progress, trigger='send_goal', ready=CELL_READY_SUBSCRIBERS)
 
 
 if __name__ == '__main__':  # pragma: no cover - manual use

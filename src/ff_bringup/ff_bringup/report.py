@@ -307,6 +307,9 @@ def report_numbers(run: RunData, *, window: tuple[float, float] | None = None,
     if infeasible:
         notes.append(f'mu_m: {infeasible}')
     window_sync = _window_sync_rms(run, metrics, win)
+    if run.taught_source != '/taught_data':
+        notes.append(f'r from {run.taught_source}: the trajectory the compensator accepted '
+                     f'(no /taught_data in this bag: a cell run)')
     if metrics.cartesian_error is None and forward_kinematics(run) is None:
         notes.append(_NO_SCENARIO)
     if not metrics.complete:

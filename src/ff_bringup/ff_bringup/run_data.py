@@ -22,7 +22,7 @@ from rosbags.rosbag2 import Reader
 from ff_compensator.evaluation import cartesian_error, saturated_samples, tracking_error
 from ff_common.taught import TrajectoryError, from_joint_trajectory
 
-from .bag import CUSTOM_KEYS, TYPESTORE, BagError
+from .bag import ACCEPTED_TOPIC, CUSTOM_KEYS, TYPESTORE, BagError
 
 __all__ = ['RunData', 'RunMetrics', 'load_run', 'evaluate', 'forward_kinematics',
            'deceleration_window', 'answers', 'stream_status', 'DIAGNOSTICS_TOPIC']
@@ -69,6 +69,9 @@ class RunData:
     stream : dict
         The compensator's last ``stream`` status on /diagnostics (state,
         counts, stalls, stop reason...); empty if none was recorded.
+    taught_source : str
+        The topic r came from: the taught data, or (a cell run, no planner)
+        the compensator's accepted trajectory.
     """
 
     path: Path
@@ -83,6 +86,7 @@ class RunData:
     selection: dict[str, str] = field(default_factory=dict)
     scenario_text: str | None = None
     stream: dict[str, str] = field(default_factory=dict)
+    taught_source: str = '/taught_data'
 
     @property
     def approach_samples(self) -> int:
@@ -125,16 +129,15 @@ def answers(stream: Stream, commands: Stream, period: float) -> Stream:
     last one (it broadcasts ``joint_states`` every T, as a
     joint_state_broadcaster does). In lockstep the answers carry their
     command's stamp, so the answers are exactly those; otherwise (a drive on
-    its own clock) they are the messages stamped within half a period of the
-    command stream's span.
+    its own clock) they are the messages of its ticks from the first command's
+    stamp to one period after the last one's (the tick that first steps with it).
     """
     if stream.count == 0 or commands.count == 0:
         return stream
     exact = np.isin(stream.stamps, commands.stamps)
     if not exact.any():
-        half = round(period * 5e8)
-        exact = ((stream.stamps >= commands.stamps[0] - half)
-                 & (stream.stamps <= commands.stamps[-1] + half))
+        exact = ((stream.stamps >= commands.stamps[0])
+                 & (stream.stamps < commands.stamps[-1] + round(period * 1e9)))
     return Stream(stream.stamps[exact], stream.position[exact], stream.velocity[exact])
 
 
@@ -143,6 +146,10 @@ def load_run(path: str | Path, *, taught_topic: str = '/taught_data',
              input_topic: str = '/control_input') -> RunData:
     """Read a pipeline bag.
 
+    r comes from ``taught_topic``; a bag without it (a cell run: a goal sent to the
+    compensator, no planner) gives r from the compensator's accepted trajectory,
+    :data:`~ff_bringup.bag.ACCEPTED_TOPIC`, the r[n] it compensated.
+
     Raises
     ------
     BagError
@@ -150,7 +157,7 @@ def load_run(path: str | Path, *, taught_topic: str = '/taught_data',
     """
     path = Path(path)
     wanted: dict[str, list[Any]] = {taught_topic: [], command_topic: [], state_topic: [],
-                                    input_topic: [], DIAGNOSTICS_TOPIC: []}
+                                    input_topic: [], DIAGNOSTICS_TOPIC: [], ACCEPTED_TOPIC: []}
     try:
         with Reader(path) as reader:
             counts = {c.topic: c.msgcount for c in reader.connections}
@@ -162,15 +169,16 @@ def load_run(path: str | Path, *, taught_topic: str = '/taught_data',
         raise
     except Exception as exc:  # rosbags raises several types for truncated/corrupt files
         raise BagError(f'cannot read bag {path}: {type(exc).__name__}: {exc}') from exc
-    if not wanted[taught_topic]:
-        raise BagError(f'bag {path} has no {taught_topic} message')
-    traj = wanted[taught_topic][-1]
+    source = taught_topic if wanted[taught_topic] else ACCEPTED_TOPIC
+    if not wanted[source]:
+        raise BagError(f'bag {path} has no {taught_topic} message (nor {ACCEPTED_TOPIC})')
+    traj = wanted[source][-1]
     params = json.loads(custom.get(CUSTOM_KEYS['parameters'], '{}') or '{}')
     period = float(params.get('ff_compensator', {}).get('period', 0.0)) or _grid_period(traj)
     try:
         taught = from_joint_trajectory(traj, period)
     except TrajectoryError as exc:
-        raise BagError(f'bag {path}: {taught_topic} is invalid: {exc}') from exc
+        raise BagError(f'bag {path}: {source} is invalid: {exc}') from exc
     names = taught.joint_names
     commands = _stream(wanted[command_topic], names, command_topic)
     return RunData(
@@ -181,7 +189,7 @@ def load_run(path: str | Path, *, taught_topic: str = '/taught_data',
         counts=counts, parameters=params,
         selection=json.loads(custom.get(CUSTOM_KEYS['selection'], '{}') or '{}'),
         scenario_text=custom.get(CUSTOM_KEYS['scenario']),
-        stream=stream_status(wanted[DIAGNOSTICS_TOPIC]))
+        stream=stream_status(wanted[DIAGNOSTICS_TOPIC]), taught_source=source)
 
 
 def stream_status(diagnostics: list[Any], node: str = 'ff_compensator') -> dict[str, str]:
@@ -290,15 +298,23 @@ def _command_index(run: RunData, stamps: NDArray[np.int64]) -> NDArray[np.int64]
     """Index of the command each stamp answers (-1 where none).
 
     Answers stamped exactly like a command (lockstep) map to that command, so a
-    stream re-timed after a stall (its stamps moved) still maps sample by sample;
-    otherwise (a drive on its own clock) to the nearest slot t0 + k T.
+    stream re-timed after a stall (its stamps moved) still maps sample by sample.
+    Otherwise (a drive on its own clock, stamped with its ticks) each command maps
+    to the first tick at or after its stamp: the drive takes the newest command at
+    each tick, so that answer is the first to have stepped with it, and the later
+    ticks before the next command are holds (a stall of the stream). Re-timed
+    streams map sample by sample this way too.
     """
     cmd = run.commands.stamps
     k = np.clip(np.searchsorted(cmd, stamps), 0, cmd.size - 1)
     exact = cmd[k] == stamps
-    index: NDArray[np.int64] = (
-        np.where(exact, k, -1) if exact.any()
-        else np.rint((stamps - cmd[0]) / (run.period * 1e9)).astype(np.int64))
+    if exact.any():
+        index: NDArray[np.int64] = np.where(exact, k, -1)
+        return index
+    newest = np.searchsorted(cmd, stamps, side='right') - 1     # due at or before the tick
+    first = np.ones(newest.size, dtype=bool)
+    first[1:] = newest[1:] != newest[:-1]                        # stamps are sorted
+    index = np.where(first & (newest >= 0), newest, -1).astype(np.int64)
     return index
 
 
@@ -359,7 +375,9 @@ def evaluate(run: RunData, *, window: tuple[float, float] | None = None) -> RunM
         if window is not None:
             first = int(np.ceil(window[0] / run.period - 1e-9))
             last = min(int(np.floor(window[1] / run.period + 1e-9)) + 1, r_v.shape[0])
-            win = cartesian_error(r_v, y_v, fk, window=(first, last)).contour_rms
+            # A run stopped before the window (or answered too little) has none of it.
+            if first < last:
+                win = cartesian_error(r_v, y_v, fk, window=(first, last)).contour_rms
         cart = [ce.sync_rms, ce.sync_max, ce.contour_rms, ce.contour_max, win]
     return RunMetrics(n_taught=n, n_commands=run.commands.count, n_states=run.states.count,
                       complete=bool(complete), rms_error=rms, max_error=mx, peak_w=peak,
