@@ -505,7 +505,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
     def _finish_goal(self, goal: GoalRun, status: str, code: int, text: str) -> None:
         if goal.finish(status, code, text):
             self.goals_finished[status] = self.goals_finished.get(status, 0) + 1
-            log = self.get_logger().info if status == SUCCEEDED else self.get_logger().error
+            log = {SUCCEEDED: self.get_logger().info, CANCELED: self.get_logger().warn
+                   }.get(status, self.get_logger().error)
             log(f'goal {status} ({CODE_NAMES.get(code, code)})' + (f': {text}' if text else ''))
 
     def _goal_feedback(self, run: Run, n: int, names: list[str]) -> None:
