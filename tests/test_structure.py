@@ -282,8 +282,9 @@ def _assert_isolated(ws: Path, env: dict[str, str]) -> None:
     assert importable == '[]'
 
 
-def _stream_through(node: Path, env: dict[str, str], log_path: Path, graph, r):
-    """Start ``node``, publish r on taught_data, return the modified_taught_data samples."""
+def _stream_through(node: Path, env: dict[str, str], log_path: Path, graph, r, total: int):
+    """Start ``node``, publish r on taught_data, return the modified_taught_data samples
+    once ``total`` of them arrived."""
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
@@ -321,7 +322,7 @@ def _stream_through(node: Path, env: dict[str, str], log_path: Path, graph, r):
                  'node never subscribed to joint_states')
             time.sleep(0.3)
             pub.publish(trajectory_msg(r))
-            wait(lambda: len(got) >= len(r), 'the whole stream did not arrive')
+            wait(lambda: len(got) >= total, 'the whole stream did not arrive')
         finally:
             proc.terminate()
             try:
@@ -343,22 +344,29 @@ def test_compensator_only_workspace_builds_and_streams(tmp_path, graph):
     """
     import numpy as np
 
+    from ff_common.taught import TaughtData
     from ff_compensator.compensator import compensate
+    from ff_compensator.config import CompensatorConfig
     from ff_compensator.pole_selection import select_pole_for_trajectory
+    from ff_compensator.prepare import prepare
     from ros_helpers import ramp_trajectory
 
     ws = _build_cell_workspace(tmp_path)
     env = _cell_env(ws)
     _assert_isolated(ws, env)
     r = ramp_trajectory(300)          # feasible at w_m = 0.7 (mu_m within the range)
+    # r, then its settling tail: r_end held for the H samples prepare() finds
+    tail = prepare(TaughtData(('joint1', 'joint2'), 0.002, r), CompensatorConfig(),
+                   start=r[0]).settle_samples
+    held = np.vstack([r, np.repeat(r[-1:], tail, axis=0)])
     node = ws / 'install' / 'ff_compensator' / 'lib' / 'ff_compensator' / 'node'
-    got = _stream_through(node, env, tmp_path / 'node.log', graph, r)
-    assert len(got) == len(r)
+    got = _stream_through(node, env, tmp_path / 'node.log', graph, r, len(held))
+    assert tail > 0 and len(got) == len(held)
     np.testing.assert_array_equal(got[0].position, r[0])
     assert list(got[0].name) == ['joint1', 'joint2']
     mu = select_pole_for_trajectory(r, 0.7, 150.0, 0.002).mu      # the node's defaults
-    np.testing.assert_allclose([m.position for m in got], compensate(r, mu, 150.0, 37.5, 0.002),
-                               rtol=0, atol=1e-15)
+    np.testing.assert_allclose([m.position for m in got],
+                               compensate(held, mu, 150.0, 37.5, 0.002), rtol=0, atol=1e-15)
 
 
 def test_scanner_sees_relative_lazy_and_from_imports(tmp_path):

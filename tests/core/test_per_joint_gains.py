@@ -126,12 +126,18 @@ def test_slow_joint_prepare_and_summary(slow_profile: np.ndarray) -> None:
     assert rows['mu set by'].startswith('joint3 (the most restrictive joint')
     assert rows['gains Kv/Kp [1/s]'] == 'joint1 150/37.5, joint2 150/37.5, joint3 100/25'
     assert rows['dr_m [rad]'].split(' on ')[1].startswith('joint3')
-    # exact check per joint, and the commands, per column with its own gains
+    # exact check per joint, and the commands, per column with its own gains: over the
+    # stream with its settling tail (r_end held), whose first N rows are u = F r itself
+    n, h = slow_profile.shape[0], prep.settle_samples
+    assert h > 0 and prep.commands.shape[0] == n + h
     for j in range(3):
         col = slow_profile[:, j:j + 1]
-        assert prep.simulated_peak[j] == simulated_peak(col, prep.mu, SLOW_KV[j], SLOW_KP[j],
+        held = np.vstack([col, np.repeat(col[-1:], h, axis=0)])
+        assert prep.simulated_peak[j] == simulated_peak(held, prep.mu, SLOW_KV[j], SLOW_KP[j],
                                                         T)[0]
         assert np.array_equal(prep.commands[:, j:j + 1],
+                              compensate(held, prep.mu, SLOW_KV[j], SLOW_KP[j], T))
+        assert np.array_equal(prep.commands[:n, j:j + 1],
                               compensate(col, prep.mu, SLOW_KV[j], SLOW_KP[j], T))
     assert prep.within_limit
     exact = prepare(_taught(slow_profile), replace(cfg, selection='exact'))

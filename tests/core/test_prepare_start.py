@@ -70,7 +70,11 @@ def test_approach_reaches_r0_at_rest_and_keeps_w_within_the_limit(offset):
     m = prep.approach_samples
     assert m > 0
     np.testing.assert_array_equal(prep.reference[0], start)
-    np.testing.assert_array_equal(prep.reference[m:], taught.positions)
+    n, h = taught.n_samples, prep.settle_samples
+    np.testing.assert_array_equal(prep.reference[m:m + n], taught.positions)
+    assert h > 0 and prep.reference.shape[0] == prep.commands.shape[0] == m + n + h
+    np.testing.assert_array_equal(prep.reference[m + n:],             # the settling tail
+                                  np.repeat(taught.positions[-1:], h, axis=0))
     np.testing.assert_array_equal(prep.commands[0], start)    # u starts at rest on y0
     assert prep.mu == prepare(taught, cfg).mu
     peak = _independent_peak(prep, start)

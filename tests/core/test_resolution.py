@@ -56,12 +56,15 @@ def test_prepare_uses_quantized_data(taught: TaughtData) -> None:
     prep = prepare(taught, cfg)
     rq = quantize(taught.positions, RES17)
     assert _multiples(prep.reference, RES17)
-    assert np.array_equal(prep.reference, rq)
+    h = prep.settle_samples                          # the settling tail holds rq[-1]
+    assert h > 0 and np.array_equal(prep.reference[:rq.shape[0]], rq)
+    assert np.array_equal(prep.reference[rq.shape[0]:], np.repeat(rq[-1:], h, axis=0))
     assert prep.dr_max == pytest.approx(1.1984e-3, abs=1e-7)
     assert prepare(taught, CompensatorConfig()).dr_max == pytest.approx(1.1738e-3, abs=1e-7)
     assert prep.mu == pytest.approx(-154.78, abs=0.01)
     np.testing.assert_array_equal(prep.simulated_peak,
-                                  simulated_peak(rq, prep.mu, KV, KP, T))
+                                  simulated_peak(prep.reference, prep.mu, KV, KP, T))
+    np.testing.assert_array_equal(prep.simulated_peak, simulated_peak(rq, prep.mu, KV, KP, T))
     rows = dict(summary_rows(prep))
     assert rows['resolution [rad]'].startswith('4.79369e-05')
     assert 'resolution [rad]' not in dict(summary_rows(prepare(taught, CompensatorConfig())))

@@ -215,10 +215,23 @@ def start_cell(launch: Callable[..., Process], probe: Probe, r0: Sequence[float]
     return servo_proc, comp
 
 
+def settle_samples(r: np.ndarray) -> int:
+    """H, the settling tail the compensator appends to ``r`` under its defaults (r_end held
+    H more samples; robot at rest on r[0]), as its own prepare() finds it."""
+    from ff_common.taught import TaughtData
+    from ff_compensator.config import CompensatorConfig
+    from ff_compensator.prepare import prepare
+
+    names = NAMES[:r.shape[1]]
+    return prepare(TaughtData(names, T, r), CompensatorConfig(), start=r[0]).settle_samples
+
+
 def nominal_commands(r: np.ndarray) -> np.ndarray:
-    """What the compensator streams for ``r`` under its defaults (robot at rest on r[0])."""
+    """What the compensator streams for ``r`` under its defaults (robot at rest on r[0]):
+    u = F of r followed by its settling tail."""
     mu = select_pole_for_trajectory(r, W_MAX, KV, T).mu
-    u: np.ndarray = compensate(r, mu, KV, KP, T)
+    held = np.vstack([r, np.repeat(r[-1:], settle_samples(r), axis=0)])
+    u: np.ndarray = compensate(held, mu, KV, KP, T)
     return u
 
 

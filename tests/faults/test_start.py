@@ -21,7 +21,7 @@ import pytest
 from std_srvs.srv import Trigger
 
 from faults.cell import (DRIVE, ERROR, SELECTION, STREAM, W_MAX, saturated_samples,
-                         start_cell)
+                         settle_samples, start_cell)
 from ros_helpers import FakeRobot, ramp_trajectory, trajectory_msg, wait_for
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -67,7 +67,11 @@ def test_start_far_from_r0_with_approach_streams_within_w_max(launch, probe):
     print(f'\napproach: {approach} samples ({approach * 0.002:.3f} s), {u.shape[0]} streamed, '
           f'max |w| {np.max(np.abs(w)):.4f} rad/s over {w.shape[0]} steps, saturated '
           f'{saturated_samples(rest)}')
-    assert u.shape[0] == approach + r.shape[0] == int(final.values['published'])
+    tail = int(probe.latest(SELECTION).values['settling tail'].split()[0])
+    assert tail > 0                                            # r_end held, to rest
+    assert u.shape[0] == approach + r.shape[0] + tail == int(final.values['published'])
+    assert np.max(np.abs(u[-1] - r[-1])) <= 1e-9                # ends at rest on r_end
+    assert np.max(np.abs(u[-1] - u[-2])) <= 1e-6 * 0.002
     assert np.max(np.abs(u[0] - y0)) <= 0.01                   # starts where the robot is
     assert w.shape[0] >= u.shape[0]
     assert np.max(np.abs(w)) <= W_MAX
@@ -100,7 +104,9 @@ def test_rejection_then_start_service_streams_nothing(launch, probe):
                       'the valid trajectory prepared', since=t2)
     response, _ = probe.call(Trigger, '/ff_compensator/start')
     assert response.success, response.message
-    wait_for(lambda: len(probe.commands) == r.shape[0], timeout=20, what='the whole stream')
+    tail = settle_samples(r)                                   # r, then its settling tail
+    wait_for(lambda: len(probe.commands) == r.shape[0] + tail, timeout=20,
+             what='the whole stream')
 
 
 def test_unknown_joints_are_rejected_naming_them(launch, probe):

@@ -49,22 +49,32 @@ def _setup(graph, **params):
 def test_streams_every_sample_equal_to_compensate(graph):
     # catch_up keeps the stamps on the original grid t0 + nT even if this loaded machine
     # stalls the stream (the default, shift, re-times the rest: tests/core/test_deadline.py).
+    # The stream is r's 400 samples, then the settling tail: r_end held for H samples,
+    # u = F of the whole (its first 400 rows F r itself), ending at rest on r_end.
     r = ramp_trajectory(400)
     comp, pub, got, _ = _setup(graph, on_stall='catch_up')
     pub.publish(trajectory_msg(r))
-    wait_for(lambda: comp.last_stats is not None and len(got) >= r.shape[0], timeout=20,
+    wait_for(lambda: comp.last_stats is not None and comp.prepared is not None
+             and len(got) >= r.shape[0] + comp.prepared.settle_samples, timeout=20,
              what='the whole stream')
     graph.executor.spin_once(timeout_sec=0.2)
-    assert len(got) == r.shape[0]
-    assert comp.last_stats.complete and comp.last_stats.published == r.shape[0]
+    h = comp.prepared.settle_samples
+    assert h > 0 and len(got) == r.shape[0] + h
+    assert comp.last_stats.complete and comp.last_stats.published == r.shape[0] + h
 
     stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got])
     np.testing.assert_array_equal(np.diff(stamps), 2_000_000)   # exactly T apart
     u = np.array([m.position for m in got])
     expected_mu = select_pole_for_trajectory(r, 0.7, 150.0, 0.002, 1e-4).mu
     assert comp.prepared.mu == pytest.approx(expected_mu, abs=1e-12)
-    np.testing.assert_allclose(u, compensate(r, expected_mu, 150.0, 37.5, 0.002),
+    held = np.vstack([r, np.repeat(r[-1:], h, axis=0)])
+    np.testing.assert_array_equal(comp.prepared.reference, held)
+    np.testing.assert_allclose(u, compensate(held, expected_mu, 150.0, 37.5, 0.002),
                                rtol=0, atol=1e-15)
+    np.testing.assert_allclose(u[:r.shape[0]], compensate(r, expected_mu, 150.0, 37.5, 0.002),
+                               rtol=0, atol=1e-15)
+    assert np.max(np.abs(u[-1] - r[-1])) <= 1e-9               # at rest on r_end
+    assert np.max(np.abs(u[-1] - u[-2])) <= 1e-6 * 0.002
     assert all(m.name == ['joint1', 'joint2'] for m in got)
 
 
@@ -132,4 +142,6 @@ def test_bad_taught_data_rejected_node_stays_up(graph):
         assert re.search(pattern, errors[0]), errors[0]
         assert comp.prepared is None and not got
     pub.publish(good)
-    wait_for(lambda: len(got) == 400, what='the valid trajectory after the bad ones')
+    wait_for(lambda: comp.prepared is not None
+             and len(got) == 400 + comp.prepared.settle_samples,
+             what='the valid trajectory after the bad ones (with its settling tail)')

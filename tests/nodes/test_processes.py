@@ -17,9 +17,12 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ros_helpers import ramp_trajectory, trajectory_msg, wait_for
 from ff_bringup.pipeline import executable, ros_args
+from ff_common.taught import TaughtData
 from ff_compensator.compensator import compensate
+from ff_compensator.config import CompensatorConfig
 from ff_compensator.node import TAUGHT_QOS
 from ff_compensator.pole_selection import select_pole_for_trajectory
+from ff_compensator.prepare import prepare
 from ff_common.servo_model import simulate
 
 pytestmark = pytest.mark.ros
@@ -72,11 +75,17 @@ def test_remapped_compensator_and_servo_processes(graph, processes):
         sent = {(m.header.stamp.sec, m.header.stamp.nanosec) for m in list(commands)}
         return [m for m in list(states) if (m.header.stamp.sec, m.header.stamp.nanosec) in sent]
 
-    wait_for(lambda: len(commands) == len(r) and len(answers()) == len(r), timeout=30,
+    # r, then its settling tail (r_end held for H samples: the length prepare() finds)
+    h = prepare(TaughtData(('joint1', 'joint2'), 0.002, r), CompensatorConfig(),
+                start=r[0]).settle_samples
+    held = np.vstack([r, np.repeat(r[-1:], h, axis=0)])
+    assert h > 0
+    wait_for(lambda: len(commands) == len(held) and len(answers()) == len(held), timeout=30,
              what='every sample through both processes')
     mu = select_pole_for_trajectory(r, 0.7, 150.0, 0.002).mu
-    u = compensate(r, mu, 150.0, 37.5, 0.002)
+    u = compensate(held, mu, 150.0, 37.5, 0.002)
     np.testing.assert_allclose([m.position for m in commands], u, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(u[:len(r)], compensate(r, mu, 150.0, 37.5, 0.002))
     y, _, _ = simulate(u, 37.5, 150.0, 0.002, 0.7)
     np.testing.assert_allclose([m.position for m in answers()], y, rtol=0, atol=1e-15)
 

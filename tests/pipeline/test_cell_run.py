@@ -284,10 +284,11 @@ def test_cell_run_goal_succeeds_and_the_bag_reports(tmp_path):
                      for p in sorted((tmp_path / 'log').glob('*.log')))
     assert result.completed and not result.error, f'{result.error}\n{logs}'
     assert result.goal == "result: SUCCEEDED, error_code SUCCESSFUL (0), error_string ''"
-    assert result.total == result.published == 1782
     run = load_run(bag)
+    tail = int(run.selection['settling tail'].split()[0])     # r, then its settling tail
+    assert tail > 0 and result.total == result.published == 1782 + tail
     assert run.taught_source == ACCEPTED_TOPIC and run.taught.shape == (1782, 3)
-    assert run.counts[FORWARD_COMMANDS] == run.counts['/modified_taught_data'] == 1782
+    assert run.counts[FORWARD_COMMANDS] == run.counts['/modified_taught_data'] == 1782 + tail
     text, numbers = write_report(bag, figures=False)
     assert 'r from /ff_compensator/accepted' in text
     assert numbers['n_samples'] == 1782 and -250.0 < numbers['mu'] < -100.0   # mu_m: -165

@@ -40,8 +40,9 @@ def test_bag_is_rosbag2_mcap_v9_zstd(demo_bag):
 def test_counts_stamps_and_offline_reproduction(demo_bag):
     run = load_run(demo_bag)
     n = run.taught.shape[0]
+    h = int(run.selection['settling tail'].split()[0])    # r_end held H more samples
     assert run.counts['/taught_data'] == 1
-    assert run.commands.count == run.states.count == run.inputs.count == n
+    assert h > 0 and run.commands.count == run.states.count == run.inputs.count == n + h
     # Stamps are the due times t0 + n T; a stall of this (loaded) machine re-times the
     # rest of the stream (on_stall: shift), so every gap beyond T is a counted stall and
     # the gaps add up to the stream's own 'shifted' figure (recorded to 1 us).
@@ -52,8 +53,10 @@ def test_counts_stamps_and_offline_reproduction(demo_bag):
     assert extra.sum() * 1e-6 == pytest.approx(float(run.stream['shifted [ms]']), abs=1e-3)
     np.testing.assert_array_equal(run.states.stamps, run.commands.stamps)
     mu = float(run.selection['mu [1/s]'])
+    held = np.vstack([run.taught, np.repeat(run.taught[-1:], h, axis=0)])
     np.testing.assert_allclose(run.commands.position,
-                               compensate(run.taught, mu, 150.0, 37.5, 0.002), rtol=0, atol=1e-15)
+                               compensate(held, mu, 150.0, 37.5, 0.002), rtol=0, atol=1e-15)
+    assert np.max(np.abs(run.commands.position[-1] - run.taught[-1])) <= 1e-9   # at rest
     y, y_dot, w = simulate(run.commands.position, 37.5, 150.0, 0.002, 0.7)
     np.testing.assert_allclose(run.states.position, y, rtol=0, atol=1e-15)
     np.testing.assert_allclose(run.states.velocity, y_dot, rtol=0, atol=1e-15)

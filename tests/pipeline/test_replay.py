@@ -302,8 +302,9 @@ def test_recorded_taught_data_drives_a_fresh_compensator_and_servo(graph, demo_b
         sent = {stamp(m) for m in list(commands)}
         return [m for m in list(states) if stamp(m) in sent]
 
-    wait_for(lambda: len(commands) == run.taught.shape[0]
-             and len(answers()) == run.taught.shape[0], timeout=30.0, what='every answer')
+    # every recorded command (r and its settling tail) again, and its answer
+    wait_for(lambda: len(commands) == run.commands.count
+             and len(answers()) == run.commands.count, timeout=30.0, what='every answer')
     np.testing.assert_array_equal(comp.prepared.commands, run.commands.position)
     np.testing.assert_array_equal(np.array([m.position for m in answers()]),
                                   run.states.position)

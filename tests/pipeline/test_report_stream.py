@@ -16,7 +16,8 @@ def test_report_carries_the_recorded_stream_status(demo_bag):
     numbers = report_numbers(run, metrics=evaluate(run))
     stream = numbers['stream']
     assert stream == stream_numbers(run.stream)
-    assert stream['published'] == stream['total'] == run.taught.shape[0]
+    tail = int(run.selection['settling tail'].split()[0])     # r, then its settling tail
+    assert stream['published'] == stream['total'] == run.taught.shape[0] + tail
     assert stream['stalls'] == int(run.stream['stalls']) >= 0
     assert stream['worst_stall_ms'] <= stream['stall_time_ms'] + 1e-9
     assert stream['stop_reason'] == ''

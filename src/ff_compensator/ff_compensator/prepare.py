@@ -15,9 +15,18 @@ ROS-free function so that tests, the demo and the report share it:
    ``start_tolerance`` of r[0], or, with ``approach``, a smooth approach from
    the actual position to r[0] prepended to the stream
    (:mod:`ff_compensator.approach`); otherwise :class:`StartStateError`;
-4. the exact check from the actual start state: the simulated unsaturated
-   peak |w| per joint of the whole stream at that mu;
-5. u = compensate(stream, mu) for the whole stream.
+4. the settling tail: the stream (the approach and r) is extended by H
+   samples holding its last row r_end, H the fewest after which, in the nominal
+   model from the actual start (saturating at w_max when the exact check of
+   step 5 exceeds it), the commands and the servo stay at rest
+   (|u - r_end| <= :data:`SETTLE_POSITION`, |u[n] - u[n-1]|/T, |y'|, |w| <=
+   :data:`SETTLE_VELOCITY`): F's transient after the last change of r is
+   streamed, not cut off (docs/models.md, "The end of a stream: the settling
+   tail");
+5. the exact check from the actual start state: the simulated unsaturated
+   peak |w| per joint of the whole stream, tail included, at that mu;
+6. u = compensate(stream, mu) for the whole stream, tail included (F is
+   causal: its first rows equal those of the stream without the tail, bit for bit).
 """
 
 from __future__ import annotations
@@ -44,12 +53,22 @@ from .pole_selection import (JointPeak, PoleSelection, decay_horizon, default_mu
                              select_pole_for_trajectory)
 
 __all__ = ['Source', 'Prepared', 'StartStateError', 'prepare', 'summary_rows',
-           'format_summary']
+           'format_summary', 'SETTLE_POSITION', 'SETTLE_VELOCITY', 'SETTLE_MAX_TIME']
 
 #: An approach whose exact check exceeds w_max is made this much longer, at most
 #: _APPROACH_TRIES times.
 _APPROACH_STRETCH = 1.5
 _APPROACH_TRIES = 8
+
+#: The settling tail ends once, in the nominal model, |u - r_end| <= SETTLE_POSITION [rad]
+#: and |u[n] - u[n-1]|/T, |y'| (after the step) and |w| <= SETTLE_VELOCITY [rad/s] on every
+#: joint, from that sample on (checked over at least eta more samples): 1000x below the
+#: rest speed of a drive (servo_sim.drive.REST_VELOCITY, 1e-3 rad/s).
+SETTLE_POSITION = 1e-9
+SETTLE_VELOCITY = 1e-6
+#: Longest settling tail [s]: a slower transient (a pole slower than about -5 1/s) streams
+#: this much and the summary says that it did not settle.
+SETTLE_MAX_TIME = 10.0
 
 #: How :func:`prepare` found mu (``'fixed'``: the ``pole`` parameter).
 Source = Literal['paper', 'exact', 'optimal', 'fixed', 'none']
@@ -95,15 +114,16 @@ class Prepared:
         Whether the solver met its tolerance.
     note : str
         Solver remarks (active range bound, monotonicity).
-    commands : ndarray, shape (M + N, J)
+    commands : ndarray, shape (M + N + H, J)
         The modified taught data u[n] in rad: the approach's M samples (if
-        any), then the taught data's N.
+        any), then the taught data's N, then the settling tail's H.
     compute_time : float
         Wall time of the preparation in s.
-    reference : ndarray, shape (M + N, J)
+    reference : ndarray, shape (M + N + H, J)
         The taught-domain stream the commands were computed from, row for row
-        (the approach, then r, quantized to ``resolution`` when it is > 0):
-        what the path tolerance compares the robot with.
+        (the approach, then r, quantized to ``resolution`` when it is > 0,
+        then H copies of its last row): what the path tolerance compares the
+        robot with.
     start : ndarray, shape (J,), or None
         The robot's position the exact check started from [rad]; None: at
         rest on r[0] (offline use).
@@ -112,6 +132,12 @@ class Prepared:
     optimal : OptimalSelection or None
         The search of ``selection: optimal`` (objective, worst-case error and
         peak, their plants); None for the other selections.
+    settle_samples : int
+        H, samples of the settling tail: ``reference`` holds r_end there and
+        ``commands`` carry F's transient to rest (module docstring, step 4).
+    settled : bool
+        Whether the tail reached rest within :data:`SETTLE_MAX_TIME` (False:
+        H is that limit, and the stream ends before the transient has decayed).
     """
 
     taught: TaughtData
@@ -133,6 +159,8 @@ class Prepared:
     start: NDArray[np.float64] | None = None
     approach_samples: int = 0
     optimal: OptimalSelection | None = None
+    settle_samples: int = 0
+    settled: bool = True
 
     @property
     def within_limit(self) -> bool:
@@ -193,36 +221,113 @@ def _restrictive(r: NDArray[np.float64], cfg: CompensatorConfig, mu: float | Non
     return jp, None if mu is None else jp.peak
 
 
-def _stream(reference: NDArray[np.float64], mu: float | None, cfg: CompensatorConfig,
-            start: NDArray[np.float64] | None
-            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Commands u for the taught-domain ``reference`` and their exact-check peak per joint."""
+@dataclass(frozen=True)
+class _Stream:
+    """What :func:`_stream` computes: the whole stream, tail included."""
+
+    reference: NDArray[np.float64]      # (M + N + H, J) rad
+    commands: NDArray[np.float64]       # (M + N + H, J) rad
+    peak: NDArray[np.float64]           # (J,) rad/s, exact check
+    settle: int                         # H
+    settled: bool
+
+
+def _commands(reference: NDArray[np.float64], mu: float | None,
+              cfg: CompensatorConfig) -> NDArray[np.float64]:
+    """u for the taught-domain ``reference`` (u = r when uncompensated)."""
     if mu is None:
-        u = np.array(reference, dtype=float, copy=True)
-        _, _, w = simulate(u, cfg.kp, cfg.kv, cfg.period, initial_position=start,
+        return np.array(reference, dtype=float, copy=True)
+    return compensate(reference, mu, cfg.kv, cfg.kp, cfg.period,
+                      discretization=cfg.discretization, check_finite=False)
+
+
+def _hold(reference: NDArray[np.float64], rows: int) -> NDArray[np.float64]:
+    """``reference`` followed by ``rows`` copies of its last row."""
+    return np.concatenate([reference, np.repeat(reference[-1:], rows, axis=0)])
+
+
+def _at_rest(end: NDArray[np.float64], u: NDArray[np.float64], v: NDArray[np.float64],
+             w: NDArray[np.float64], n: int, period: float) -> NDArray[np.bool_]:
+    """ok[k]: stream sample n - 1 + k is at rest (the module's step 4), k = 0 .. len(u) - n."""
+    last = u.shape[0] - 1                  # y' after the step with u[i] is v[i + 1]
+    ok: NDArray[np.bool_] = (
+        (np.max(np.abs(u[n - 1:last] - end), axis=1) <= SETTLE_POSITION)
+        & (np.max(np.abs(np.diff(u[n - 2:last], axis=0)), axis=1) <= SETTLE_VELOCITY * period)
+        & (np.max(np.abs(v[n:]), axis=1) <= SETTLE_VELOCITY)
+        & (np.max(np.abs(w[n - 1:last]), axis=1) <= SETTLE_VELOCITY))
+    return ok
+
+
+def _settle(reference: NDArray[np.float64], mu: float | None, cfg: CompensatorConfig,
+            start: NDArray[np.float64] | None, w_max: float | None
+            ) -> tuple[int, bool, NDArray[np.float64], NDArray[np.float64]]:
+    """(H, settled, u, w) of the settling tail; u, w computed over at least H + eta more rows.
+
+    The stream is extended by 4 eta held rows (eta: eq. 21, the slowest joint's), then
+    doubled, until a tail sample H is found after which every computed sample is at rest
+    with at least eta of them to spare; at most :data:`SETTLE_MAX_TIME`. The servo is
+    simulated unsaturated (``w_max`` None: the linear fast path), or saturating at
+    ``w_max`` for a stream whose exact check exceeds it (a saturated drive lags longer).
+    """
+    n = reference.shape[0]
+    kv, _ = cfg.gains(reference.shape[1])
+    eta = max(decay_horizon(float(k), cfg.period, cfg.p) for k in set(kv.tolist()))
+    cap = max(1, round(SETTLE_MAX_TIME / cfg.period))
+    extra = min(4 * eta, cap + eta + 1)
+    while True:
+        u = _commands(_hold(reference, extra), mu, cfg)
+        _, v, w = simulate(u, cfg.kp, cfg.kv, cfg.period, w_max, initial_position=start,
                            check_finite=False)
-        peak: NDArray[np.float64] = np.max(np.abs(w), axis=0)
-        return u, peak
-    u = compensate(reference, mu, cfg.kv, cfg.kp, cfg.period,
-                   discretization=cfg.discretization, check_finite=False)
-    peak = simulated_peak(reference, mu, cfg.kv, cfg.kp, cfg.period,
-                          discretization=cfg.discretization, initial_position=start,
-                          check_finite=False)
-    return u, peak
+        bad = np.flatnonzero(~_at_rest(reference[-1], u, v, w, n, cfg.period))
+        h = int(bad[-1]) + 1 if bad.size else 0
+        if h <= cap and extra - 1 - h >= eta:
+            return h, True, u, w
+        if extra > cap + eta:
+            return cap, False, u, w
+        extra = min(2 * extra, cap + eta + 1)
+
+
+def _stream(reference: NDArray[np.float64], mu: float | None, cfg: CompensatorConfig,
+            start: NDArray[np.float64] | None, *, saturating: bool = True) -> _Stream:
+    """Commands u for the taught-domain ``reference`` with its settling tail, and their
+    exact-check peak per joint (over the tail too). With ``saturating``, a stream whose
+    peak exceeds w_max has its tail found again on the saturating servo."""
+    stream = _settled_stream(reference, mu, cfg, start, None)
+    if saturating and np.any(stream.peak > cfg.w_max):
+        stream = _settled_stream(reference, mu, cfg, start, cfg.w_max)
+    return stream
+
+
+def _settled_stream(reference: NDArray[np.float64], mu: float | None, cfg: CompensatorConfig,
+                    start: NDArray[np.float64] | None, w_max: float | None) -> _Stream:
+    """:func:`_stream` with the tail found on the servo saturating at ``w_max`` (None: not)."""
+    h, settled, u, w = _settle(reference, mu, cfg, start, w_max)
+    rows = reference.shape[0] + h
+    held = _hold(reference, h)
+    if mu is None:
+        if w_max is not None:          # the exact check is unsaturated
+            _, _, w = simulate(held, cfg.kp, cfg.kv, cfg.period, initial_position=start,
+                               check_finite=False)
+        peak: NDArray[np.float64] = np.max(np.abs(w[:rows]), axis=0)
+    else:
+        peak = simulated_peak(held, mu, cfg.kv, cfg.kp, cfg.period,
+                              discretization=cfg.discretization, initial_position=start,
+                              check_finite=False)
+    # F is causal: the first rows of the longer computation are compensate(held), bit for bit.
+    return _Stream(held, np.array(u[:rows]), peak, h, settled)
 
 
 def _approach_stream(r: NDArray[np.float64], mu: float | None, cfg: CompensatorConfig,
-                     start: NDArray[np.float64]
-                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], int]:
-    """(reference, commands, peak, M): the shortest approach whose exact check fits w_max."""
+                     start: NDArray[np.float64]) -> tuple[_Stream, int]:
+    """(stream, M): the shortest approach whose exact check fits w_max."""
     duration = approach_duration(start, r[0], cfg.max_velocity, cfg.max_acceleration)
     peak = np.zeros(r.shape[1])
     for _ in range(_APPROACH_TRIES):
         approach = approach_profile(start, r[0], cfg.period, duration)[:-1]
-        reference = np.vstack([approach, r])
-        u, peak = _stream(reference, mu, cfg, start)
+        stream = _stream(np.vstack([approach, r]), mu, cfg, start, saturating=False)
+        peak = stream.peak
         if np.all(peak <= cfg.w_max):
-            return reference, u, peak, approach.shape[0]
+            return stream, approach.shape[0]
         duration *= _APPROACH_STRETCH
     message = (f'approach from {start.tolist()} rad to r[0] = {r[0].tolist()} rad: even over '
                f'{duration / _APPROACH_STRETCH:.3f} s the exact check gives a peak |w| of '
@@ -289,16 +394,18 @@ def prepare(taught: TaughtData, cfg: CompensatorConfig, *,
         mu, source, iterations, converged, note, paper = _select(r, cfg, None if far else y0)
     if far:
         assert y0 is not None
-        reference, u, sim, m = _approach_stream(r, mu, cfg, y0)
+        stream, m = _approach_stream(r, mu, cfg, y0)
     else:
-        (u, sim), reference, m = _stream(r, mu, cfg, y0), r, 0
+        stream, m = _stream(r, mu, cfg, y0), 0
     dr, predicted = _restrictive(r, cfg, mu, paper)
     return Prepared(taught=taught, config=cfg, mu=mu, source=source, eta=dr.eta,
                     dr_max=dr.dr, dr_joint=dr.joint, dr_sample=dr.sample,
-                    predicted_peak=predicted, simulated_peak=np.asarray(sim, dtype=float),
+                    predicted_peak=predicted,
+                    simulated_peak=np.asarray(stream.peak, dtype=float),
                     iterations=int(iterations), converged=bool(converged), note=note or '',
-                    commands=u, compute_time=time.perf_counter() - t0, reference=reference,
-                    start=y0, approach_samples=m, optimal=optimal)
+                    commands=stream.commands, compute_time=time.perf_counter() - t0,
+                    reference=stream.reference, start=y0, approach_samples=m,
+                    optimal=optimal, settle_samples=stream.settle, settled=stream.settled)
 
 
 def summary_rows(prep: Prepared) -> list[tuple[str, str]]:
@@ -311,6 +418,7 @@ def summary_rows(prep: Prepared) -> list[tuple[str, str]]:
          f'{taught.n_samples} ({taught.duration:.3f} s at T = {cfg.period * 1e3:g} ms)'),
         *([('resolution [rad]', f'{cfg.resolution:.6g} (taught data quantized)')]
           if cfg.resolution > 0 else []),
+        ('settling tail', _settle_text(prep)),
         ('selection', prep.source),
         ('discretization', cfg.discretization if prep.mu is not None else 'n/a'),
         ('eta', str(prep.eta)),
@@ -342,6 +450,17 @@ def summary_rows(prep: Prepared) -> list[tuple[str, str]]:
                     if prep.approach_samples else 'none')
         rows += [('start state', start), ('approach', approach)]
     return rows
+
+
+def _settle_text(prep: Prepared) -> str:
+    """The settling tail's summary: H, its duration and the bounds reached (or not)."""
+    h, period = prep.settle_samples, prep.config.period
+    bounds = (f"|u - r_end| <= {SETTLE_POSITION:g} rad, |du|/T, |y'|, |w| <= "
+              f'{SETTLE_VELOCITY:g} rad/s (nominal loop)')
+    if prep.settled:
+        return f'{h} samples ({h * period * 1e3:.0f} ms) to {bounds}'
+    return (f'{h} samples ({h * period:.3f} s, the limit): NOT at rest, the transient is '
+            f'slower than that ({bounds} not reached)')
 
 
 def _gain_rows(prep: Prepared) -> list[tuple[str, str]]:
