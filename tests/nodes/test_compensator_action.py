@@ -294,3 +294,27 @@ def test_latched_taught_data_starts_on_receipt_whatever_its_stamp(graph):
     wait_for(lambda: 'send stamp 0 to start now' in cell.comp._selection_status[1],
              what='the refusal')
     assert cell.comp.streams_completed == 1
+
+
+def test_a_trajectory_before_the_first_joint_states_waits_for_them(graph):
+    """Nodes started together (a launch file): the latched trajectory can arrive before
+    the robot's first joint_states; it waits feedback_wait for them instead of failing."""
+    from ff_compensator.node import TAUGHT_QOS
+
+    from sensor_msgs.msg import JointState
+
+    comp = graph.add(CompensatorNode(context=graph.context, parameter_overrides=[
+        Parameter('start_delay', value=0.05), Parameter('feedback_timeout', value=1.0),
+        Parameter('wait_for_subscribers', value=1)]))
+    probe = graph.node('planner')
+    got: list[JointState] = []
+    probe.create_subscription(JointState, 'modified_taught_data', got.append,
+                              QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    latched = probe.create_publisher(JointTrajectory, 'taught_data', TAUGHT_QOS)
+    wait_for(lambda: latched.get_subscription_count() >= 1, what='taught_data matched')
+    latched.publish(sparse_goal(order=CONTROLLER).trajectory)
+    wait_for(lambda: comp.busy(), what='preparing')
+    time.sleep(0.5)                                 # no robot yet: the worker waits
+    assert comp.prepared is None and comp.busy()
+    FakeRobot(probe, names=CONTROLLER, positions=_profile(np.zeros(1))[0][0])
+    wait_for(lambda: comp.streams_completed == 1, timeout=20, what='the stream')

@@ -213,9 +213,9 @@ def _unknown() -> JointTrajectory:
 
 #: kind: (_setup arguments, the message, the reason expected in the ERROR).
 BAD_INPUT = {
-    'unknown joints': (dict(), _unknown, (r"joint_states has no position for \['jointX'\] "
+    'unknown joints': (dict(feedback_wait=0.3), _unknown, (r"joint_states has no position for \['jointX'\] "
                                           r"\(joints heard: \['joint1', 'joint2'\]\)")),
-    'no joint_states': (dict(robot=False), _good,
+    'no joint_states': (dict(robot=False, feedback_wait=0.3), _good,
                         (r"joint_states has no position for \['joint1', 'joint2'\] "
                          r'\(joints heard: none yet\)')),
     'stale feedback': (dict(feedback_timeout=0.1), _good,
@@ -280,7 +280,8 @@ def test_rejection_clears_prepared_trajectory(graph):
     assert latest.level == DiagnosticStatus.OK, latest.message
     response = cell.call('start')
     assert response.success, response.message
-    wait_for(lambda: len(cell.got) == 400, timeout=20, what='the accepted trajectory streamed')
+    total = 400 + comp.prepared.settle_samples          # r, then its settling tail
+    wait_for(lambda: len(cell.got) == total, timeout=20, what='the accepted trajectory streamed')
 
 
 # -- 3. approach ----------------------------------------------------------------------
@@ -296,11 +297,14 @@ def test_approach_from_away_then_refused_without(graph):
     assert comp.prepared.approach_samples > 0
     assert values['approach samples'] == str(comp.prepared.approach_samples)
     u = cell.commands()
-    assert u.shape[0] == comp.prepared.approach_samples + r.shape[0]
+    m, h = comp.prepared.approach_samples, comp.prepared.settle_samples
+    assert h > 0 and u.shape[0] == m + r.shape[0] + h      # approach, r, settling tail
+    np.testing.assert_array_equal(comp.prepared.reference[m + r.shape[0]:],
+                                  np.repeat(r[-1:], h, axis=0))
     np.testing.assert_allclose(u[0], start, rtol=0, atol=1e-12)   # starts where the robot is
     gap = np.max(np.abs(u - r[0]), axis=1)
     assert gap.min() < 1e-3, f'the commands never reach r[0] (closest {gap.min()} rad)'
-    np.testing.assert_allclose(u[-1], r[-1], rtol=0, atol=1e-3)
+    np.testing.assert_allclose(u[-1], r[-1], rtol=0, atol=1e-9)       # at rest on r_end
     assert np.max(np.abs(np.diff(u, axis=0))) < 0.3 * 0.01, 'the approach jumps'
 
     # The same start without approach is refused.
@@ -429,7 +433,9 @@ def test_deactivate_mid_stream_stops_then_refuses_until_activated(graph):
     cell.follow = True
     assert comp.trigger_activate() == TransitionCallbackReturn.SUCCESS
     cell.pub.publish(_good())
-    wait_for(lambda: len(cell.got) == before + 400, timeout=20, what='the stream after activate')
+    wait_for(lambda: comp.prepared is not None
+             and len(cell.got) == before + 400 + comp.prepared.settle_samples, timeout=20,
+             what='the stream after activate (r and its settling tail)')
     cell.wait_stream_end()
     assert comp.last_stats.complete
 
@@ -556,7 +562,7 @@ def test_on_stall_change_applies_to_the_next_trajectory(graph):
     assert 'stop reason' not in values, values
     assert comp.last_stats.complete
     assert values['on_stall'] == 'shift'        # the policy this stream ran with
-    assert len(cell.got) == FAST.shape[0]
+    assert len(cell.got) == FAST.shape[0] + comp.prepared.settle_samples
 
 
 @pytest.mark.parametrize('reliability', ['best_effort', 'reliable'])

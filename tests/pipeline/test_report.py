@@ -149,7 +149,9 @@ def test_out_json_window_and_no_figures(demo_bag, tmp_path, capsys):
     numbers = json.loads(jpath.read_text())
     assert numbers['window'] == [0.5, 1.0] and numbers['window_source'] == 'given'
     run = load_run(demo_bag)
-    y = run.states.position
+    n = run.taught.shape[0]             # the states after the taught samples answer the
+    assert run.states.count > n         # settling tail: the report evaluates r's samples
+    y = run.states.position[:n]
     geometry = scenario_from_dict(yaml.safe_load(run.scenario_text)).geometry
     cw = cartesian_error(run.taught, y, lambda q: forward(q, geometry),
                          window=time_window(0.5, 1.0, run.period))

@@ -85,6 +85,11 @@ class CompensatorConfig:
     feedback_timeout : float
         ``joint_states`` older than this [s] is stale: nothing starts, and a
         running stream ends with a controlled stop.
+    feedback_wait : float
+        How long [s] a trajectory waits for the first ``joint_states`` of a
+        joint never heard yet before it is refused (default 3 s: nodes started
+        together, e.g. by a launch file, discover each other within one Fast
+        DDS announcement period; the latched taught_data can arrive first).
     start_tolerance : float
         Largest distance [rad] between the robot's position and r[0] on any
         joint for a trajectory to start; beyond it the trajectory is refused
@@ -167,6 +172,7 @@ class CompensatorConfig:
     start_delay: float = 0.2
     wait_for_subscribers: int = 0
     feedback_timeout: float = 0.1
+    feedback_wait: float = 3.0
     start_tolerance: float = 0.01
     approach: bool = False
     max_velocity: float = 1.0
@@ -336,6 +342,10 @@ def _cell_problems(cfg: CompensatorConfig) -> list[str | None]:
     """The feedback, limits, stall and lifecycle fields (the cell contract, DESIGN.md 3)."""
     out = [_positive(name, getattr(cfg, name))
            for name in ('feedback_timeout', 'max_velocity', 'max_acceleration', 'stall_budget')]
+    fw = cfg.feedback_wait
+    if not (isinstance(fw, (int, float)) and not isinstance(fw, bool) and math.isfinite(fw)
+            and fw >= 0):
+        out.append(f'feedback_wait must be a finite number >= 0 s, got {fw!r}')
     if not (isinstance(cfg.start_tolerance, (int, float)) and math.isfinite(cfg.start_tolerance)
             and cfg.start_tolerance >= 0):
         out.append(f'start_tolerance must be a finite number >= 0 rad, '
