@@ -80,6 +80,8 @@ bench: build
 	$(RUN) python bench/bench_selection.py
 	$(RUN) python bench/bench_startup.py
 	$(RUN) python bench/bench_cell.py
+	$(RUN) python bench/bench_recorder.py
+	$(RUN) python bench/bench_pairs.py
 
 table1: build
 	$(RUN) ros2 run ff_bringup table1

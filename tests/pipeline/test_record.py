@@ -19,7 +19,7 @@ from ff_bringup.record_config import (PIPELINE_NODES, RecorderConfig, RecorderCo
 
 def test_defaults_are_the_readme_table():
     cfg = validate(RecorderConfig())
-    assert cfg.output == '' and cfg.flush_period == 1.0
+    assert cfg.output == '' and cfg.flush_period == 1.0 and cfg.batch_period == 0.05
     assert cfg.topics == DEFAULT_TOPICS and cfg.topic_names == list(DEFAULT_TOPICS)
     assert cfg.nodes == PIPELINE_NODES == ('trajectory_planner', 'ff_compensator', 'servo_sim')
     assert RecorderConfig(topics=('a', '/b')).topic_names == ['/a', '/b']
@@ -34,6 +34,10 @@ def test_defaults_are_the_readme_table():
     ({'topics': ('/a', '/a')}, "topics must not repeat a name, got ['/a', '/a']"),
     ({'nodes': (3,)}, 'nodes must be a list of non-empty names, got (3,)'),
     ({'output': 5}, 'output must be a string (a directory), got 5'),
+    ({'batch_period': 0.0}, 'batch_period must be a number in (0, 0.5] s, got 0.0'),
+    ({'batch_period': 0.6}, 'batch_period must be a number in (0, 0.5] s, got 0.6'),
+    ({'batch_period': float('inf')}, 'batch_period must be a number in (0, 0.5] s, got inf'),
+    ({'batch_period': True}, 'batch_period must be a number in (0, 0.5] s, got True'),
 ])
 def test_invalid_values_name_field_and_value(values, message):
     with pytest.raises(RecorderConfigError) as info:
@@ -65,7 +69,7 @@ def test_node_declares_the_table_and_rejects_bad_values(graph, tmp_path):
     assert node.cfg == RecorderConfig(output=str(tmp_path / 'bag'), topics=('taught_data',),
                                       flush_period=2.0)
     assert node.topics == ['/taught_data']
-    for name in ('output', 'topics', 'nodes', 'flush_period'):
+    for name in ('output', 'topics', 'nodes', 'flush_period', 'batch_period'):
         assert node.describe_parameter(name).read_only, name
     result = node.set_parameters([Parameter('flush_period', value=0.5)])[0]
     assert not result.successful and node.cfg.flush_period == 2.0

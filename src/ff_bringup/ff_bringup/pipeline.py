@@ -259,7 +259,8 @@ def _specs(bag: Path, compensator: Mapping[str, Any] | None, servo: Mapping[str,
                  {'mode': 'lockstep', **_robot_at_start(planner), **(servo or {})}),
         NodeSpec('recorder', 'ff_bringup', 'record', {'output': str(bag)}),
         NodeSpec('ff_compensator', 'ff_compensator', 'node',
-                 {'wait_for_subscribers': 2, 'start_delay': 0.5, **(compensator or {})}),
+                 {'wait_for_subscribers': 2, 'start_delay': 0.5,
+                  'feedback_timeout': SIM_FEEDBACK_TIMEOUT, **(compensator or {})}),
         NodeSpec('trajectory_planner', 'trajectory_planner', 'node', dict(planner or {})),
     ]
 
@@ -426,7 +427,8 @@ CELL_NODES = ('ff_compensator', 'servo_sim')
 #: The compensator's feedback_timeout in the simulated cell [s]. The stand-in drives are
 #: a Python process that broadcasts joint_states on its own 2 ms clock; on a loaded
 #: machine (2 cores, five processes of the run) that broadcast was seen to pause 0.105 s,
-#: which the default 0.1 s takes for lost feedback and stops. A real cell keeps 0.1 s.
+#: which the default 0.1 s takes for lost feedback and stops (the demo's lockstep servo
+#: too: 0.117 s under load). The demo and the cell run use it; a real cell keeps 0.1 s.
 SIM_FEEDBACK_TIMEOUT = 0.5
 #: Subscriptions before the goal is sent: the recorder on the command stream and on
 #: the servo's outputs, servo and recorder on the forward controller's commands, the

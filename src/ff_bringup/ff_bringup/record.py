@@ -1,8 +1,17 @@
 """Record the pipeline into a rosbag2 bag, MCAP storage (``ros2 run ff_bringup record``).
 
 * Subscribes *raw* and writes the CDR bytes unchanged (re-serializing rclpy
-  messages can produce bytes that rosbags rejects), timestamped on receipt
-  as ``ros2 bag record`` does.
+  messages can produce bytes that rosbags rejects), timestamped on receipt:
+  each message's log time is its DDS receive time (rmw's
+  ``received_timestamp``, the system clock).
+* Batched: no executor waits on the topics' subscriptions, so a message
+  costs no executor wake-up and no Python callback. A timer every
+  ``batch_period`` seconds takes what the subscriptions hold (raw bytes and
+  receive time), and writes the batch in receive-time order (issue 12: the
+  per-message executor wake-up was most of the recorder's CPU). Nothing is
+  lost on shutdown: ``destroy_node`` (SIGINT/SIGTERM through
+  :func:`ff_common.ros.spin_node`) takes and writes what is left, then
+  closes the bag.
 * Each topic is subscribed once a publisher appears, with a QoS compatible
   with every publisher (transient_local when they all offer it, so the
   latched ``taught_data`` is caught whenever the recorder starts), and the
@@ -15,8 +24,9 @@
 * Durability: the open MCAP chunk is closed and flushed every
   ``flush_period`` seconds, so a recorder killed with SIGKILL loses at most
   the messages of that last period (see docs/bags.md for recovery).
-* Parameters (``output``, ``topics``, ``nodes``, ``flush_period``) are the
-  fields of :class:`ff_bringup.record_config.RecorderConfig`, declared with
+* Parameters (``output``, ``topics``, ``nodes``, ``flush_period``,
+  ``batch_period``) are the fields of
+  :class:`ff_bringup.record_config.RecorderConfig`, declared with
   :func:`ff_common.ros.declare_config` and validated by
   :func:`ff_bringup.record_config.validate`, like the compensator's and the
   servo's; an invalid one ends start-up with one FATAL line naming it.
@@ -28,7 +38,10 @@
 
 from __future__ import annotations
 
+import bisect
 import json
+import operator
+import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -36,10 +49,12 @@ from typing import Any
 
 from rcl_interfaces.msg import ParameterEvent, SetParametersResult
 from rcl_interfaces.srv import GetParameters, ListParameters
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from rclpy.type_support import check_is_valid_msg_type
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.rosbag2.writer import WriterError
 
@@ -57,9 +72,54 @@ _PARAMS: dict[str, tuple[str, bool]] = {
     'topics': ('topics to record', True),
     'nodes': ('nodes whose parameters are stored in the bag', True),
     'flush_period': ('close and flush the open MCAP chunk this often [s]', True),
+    'batch_period': ('take and write the received messages this often [s]', True),
 }
 
 _DEFAULTS = RecorderConfig()
+
+#: A batch writes the messages received up to this long before it started and keeps
+#: the later ones for the next batch, so that the file stays in log-time order across
+#: topics: a message that DDS has stamped but not yet queued when its topic is taken
+#: (microseconds) goes into the next batch, and must not be older than what was written.
+HOLD_NS = 5_000_000
+
+_STAMP = operator.itemgetter(0)
+
+
+class _Tap:
+    """One recorded topic: a raw subscription that no executor waits on, its bag
+    connection, and the last log time given (log times never go back on one topic)."""
+
+    __slots__ = ('topic', 'handle', 'msg_type', 'conn', 'inspect', 'last')
+
+    def __init__(self, topic: str, handle: Any, msg_type: Any, conn: Any,
+                 inspect: Callable[[bytes], None] | None) -> None:
+        self.topic, self.handle, self.msg_type, self.conn = topic, handle, msg_type, conn
+        self.inspect = inspect
+        self.last = 0
+
+
+def _take_handle(node: Node, msg_type: Any, topic: str, qos: QoSProfile) -> Any:
+    """A subscription of ``node`` to ``topic`` that no executor sees: rclpy's own C
+    subscription object (what ``Node.create_subscription`` wraps, rclpy 7.1), drained
+    with ``take_message(msg_type, raw=True)`` -> ``(bytes, message info)`` or None.
+    Unlike create_subscription it adds no QoS-event handler (the incompatible-QoS
+    warning) and declares no QoS-override parameters; the recorder uses neither."""
+    check_is_valid_msg_type(msg_type)      # loads the type support, as create_subscription
+    with node.handle:
+        return _rclpy.Subscription(node.handle, msg_type, topic, qos.get_c_qos_profile())
+
+
+def _matching_qos(offered: list[Any]) -> QoSProfile:
+    """Reliable / transient_local only when every publisher offers it; deep enough that
+    the subscription holds several batches (and a stall) of a 500 Hz topic."""
+    reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+    latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=max(1000, *(q.depth for q in offered)),
+        reliability=(ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT),
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
+                    else DurabilityPolicy.VOLATILE))
 
 
 class RecorderNode(Node):
@@ -94,11 +154,14 @@ class RecorderNode(Node):
         self.writer.open()
         self._closed = False
         self.counts: dict[str, int] = {}
-        self._subs: dict[str, Any] = {}
+        self._taps: dict[str, _Tap] = {}
+        #: Taken, not yet written: (log time [ns], CDR bytes, tap), in take order.
+        self._pending: list[tuple[int, bytes, _Tap]] = []
         self.parameters: dict[str, dict[str, Any]] = {}
         self.selection: dict[str, str] = {}
         self._param_requests: dict[str, Any] = {}
         self.create_timer(0.1, self._discover)
+        self.create_timer(self.cfg.batch_period, self._batch)
         self.create_timer(self.cfg.flush_period, self._flush)
         self.get_logger().info(f'recording {", ".join(self.topics)} into {self.path}')
 
@@ -116,50 +179,72 @@ class RecorderNode(Node):
 
     # -- topics -----------------------------------------------------------------------
     def _discover(self) -> None:
-        types = dict(self.get_topic_names_and_types())
+        if len(self._taps) < len(self.topics):
+            self._subscribe(dict(self.get_topic_names_and_types()))
+        self._query_parameters()
+
+    def _subscribe(self, types: dict[str, list[str]]) -> None:
+        """A tap (and a bag connection) for each topic that has a publisher now."""
         for topic in self.topics:
-            if topic in self._subs or topic not in types:
+            if topic in self._taps or topic not in types:
                 continue
             publishers = self.get_publishers_info_by_topic(topic)
             if not publishers:
                 continue
             msgtype = types[topic][0]
             offered = [p.qos_profile for p in publishers]
-            reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
-            latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
-            qos = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=max(1000, *(q.depth for q in offered)),
-                reliability=(ReliabilityPolicy.RELIABLE if reliable
-                             else ReliabilityPolicy.BEST_EFFORT),
-                durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
-                            else DurabilityPolicy.VOLATILE))
             try:
                 conn = self.writer.add_connection(
                     topic, msgtype, typestore=TYPESTORE,
                     offered_qos_profiles=[qos_from_rclpy(q) for q in offered])
                 cls = message_class(msgtype)
+                handle = _take_handle(self, cls, topic, _matching_qos(offered))
             except (WriterError, KeyError, ImportError, AttributeError, ValueError) as exc:
                 self.get_logger().error(f'cannot record {topic} ({msgtype}): {exc}',
                                         throttle_duration_sec=5.0)
                 continue
+            inspect = {'diagnostic_msgs/msg/DiagnosticArray': self._on_diagnostics,
+                       'rcl_interfaces/msg/ParameterEvent': self._on_parameter_event
+                       }.get(msgtype)
             self.counts[topic] = 0
-            self._subs[topic] = self.create_subscription(
-                cls, topic, self._writer_for(topic, conn, msgtype), qos, raw=True)
+            self._taps[topic] = _Tap(topic, handle, cls, conn, inspect)
             self.get_logger().info(f'recording {topic} [{msgtype}]')
-        self._query_parameters()
 
-    def _writer_for(self, topic: str, conn: Any, msgtype: str) -> Callable[[bytes], None]:
-        inspect = {'diagnostic_msgs/msg/DiagnosticArray': self._on_diagnostics,
-                   'rcl_interfaces/msg/ParameterEvent': self._on_parameter_event}.get(msgtype)
+    # -- batches ----------------------------------------------------------------------
+    def _take(self) -> int:
+        """Move what every subscription holds into the pending batch, each message with
+        its receive time; return the time [ns, system clock] the take started."""
+        start = time.time_ns()
+        pending = self._pending
+        for tap in self._taps.values():
+            take, msg_type, last = tap.handle.take_message, tap.msg_type, tap.last
+            while (got := take(msg_type, True)) is not None:
+                stamp = got[1]['received_timestamp'] or time.time_ns()   # 0: rmw gave none
+                if stamp > last:      # a retransmitted sample never goes before its successor
+                    last = stamp
+                pending.append((last, got[0], tap))
+            tap.last = last
+        return start
 
-        def write(data: bytes) -> None:
-            if self._closed:
-                return
-            self.writer.write(conn, self.get_clock().now().nanoseconds, data)
-            self.counts[topic] += 1
-            if inspect is not None:
-                inspect(data)
-        return write
+    def _write(self, upto: int | None) -> None:
+        """Write the pending messages received up to ``upto`` [ns] (None: all), in
+        receive-time order (stable: take order among equal times)."""
+        pending = self._pending
+        if not pending:
+            return
+        pending.sort(key=_STAMP)
+        n = len(pending) if upto is None else bisect.bisect_right(pending, upto, key=_STAMP)
+        write, counts = self.writer.write, self.counts
+        for stamp, data, tap in pending[:n]:
+            write(tap.conn, stamp, data)
+            counts[tap.topic] += 1
+            if tap.inspect is not None:
+                tap.inspect(data)
+        del pending[:n]
+
+    def _batch(self) -> None:
+        if not self._closed:
+            self._write(self._take() - HOLD_NS)
 
     # -- configuration ----------------------------------------------------------------
     def _on_diagnostics(self, data: bytes) -> None:
@@ -178,6 +263,8 @@ class RecorderNode(Node):
                 self.parameters[name][p.name] = parameter_value_to_python(p.value)
 
     def _query_parameters(self) -> None:
+        if all(n in self.parameters or n in self._param_requests for n in self.node_names):
+            return
         present = {n.lstrip('/') for n in self.get_node_names()}
         for name in self.node_names:
             if name in self.parameters or name in self._param_requests or name not in present:
@@ -224,6 +311,7 @@ class RecorderNode(Node):
         storage = self.writer.storage
         if self._closed or storage is None:
             return
+        self._batch()
         chunk = getattr(storage, 'chunk', None)
         if chunk is not None and chunk.msgs:
             storage.close_chunk()
@@ -233,6 +321,11 @@ class RecorderNode(Node):
         """Store the configuration in custom_data and close the bag (idempotent)."""
         if self._closed:
             return
+        try:
+            self._take()          # what the subscriptions still hold was received too
+        except Exception as exc:   # the bag is closed whatever happened
+            self.get_logger().warning(f'could not take the last messages: {exc}')
+        self._write(None)
         self._closed = True
         custom = {
             'parameters': json.dumps(self.parameters, sort_keys=True),
@@ -251,8 +344,10 @@ class RecorderNode(Node):
                                + ', '.join(f'{t} {c}' for t, c in self.counts.items()) + ')')
 
     def destroy_node(self) -> None:
-        """Close the bag, then destroy the node."""
+        """Close the bag (writing every message received), then destroy the node."""
         self.close()
+        for tap in self._taps.values():
+            tap.handle.destroy_when_not_in_use()
         super().destroy_node()
 
 

@@ -16,7 +16,12 @@ from typing import Any
 
 from .bag import DEFAULT_TOPICS
 
-__all__ = ['PIPELINE_NODES', 'RecorderConfig', 'RecorderConfigError', 'validate']
+__all__ = ['MAX_BATCH_PERIOD', 'PIPELINE_NODES', 'RecorderConfig', 'RecorderConfigError',
+           'validate']
+
+#: The longest batch_period [s]: the subscriptions' queues (depth >= 1000) must hold a
+#: batch of a 500 Hz topic with room for a stall of the executor.
+MAX_BATCH_PERIOD = 0.5
 
 #: Nodes whose parameters the recorder stores in the bag by default.
 PIPELINE_NODES = ('trajectory_planner', 'ff_compensator', 'servo_sim')
@@ -43,12 +48,18 @@ class RecorderConfig:
     flush_period : float
         Close and flush the open MCAP chunk this often, in s (> 0): bounds
         what a SIGKILL loses.
+    batch_period : float
+        Take the received messages from the subscriptions and write them to the
+        bag this often, in s (> 0, at most :data:`MAX_BATCH_PERIOD`). Between
+        batches they wait in the subscriptions' queues (depth >= 1000), each
+        with its receive time, which is its log time.
     """
 
     output: str = ''
     topics: tuple[str, ...] = DEFAULT_TOPICS
     nodes: tuple[str, ...] = PIPELINE_NODES
     flush_period: float = 1.0
+    batch_period: float = 0.05
 
     @property
     def topic_names(self) -> list[str]:
@@ -90,6 +101,11 @@ def validate(cfg: RecorderConfig) -> RecorderConfig:
     if isinstance(period, bool) or not isinstance(period, (int, float)) \
             or not math.isfinite(period) or period <= 0:
         problems.append(f'flush_period must be a finite number > 0 s, got {period!r}')
+    batch = cfg.batch_period
+    if isinstance(batch, bool) or not isinstance(batch, (int, float)) \
+            or not math.isfinite(batch) or not 0 < batch <= MAX_BATCH_PERIOD:
+        problems.append(f'batch_period must be a number in (0, {MAX_BATCH_PERIOD}] s, '
+                        f'got {batch!r}')
     found = [p for p in problems if p]
     if found:
         raise RecorderConfigError('; '.join(found))
