@@ -213,8 +213,9 @@ def _unknown() -> JointTrajectory:
 
 #: kind: (_setup arguments, the message, the reason expected in the ERROR).
 BAD_INPUT = {
-    'unknown joints': (dict(feedback_wait=0.3), _unknown, (r"joint_states has no position for \['jointX'\] "
-                                          r"\(joints heard: \['joint1', 'joint2'\]\)")),
+    'unknown joints': (dict(feedback_wait=0.3), _unknown,
+                       (r"joint_states has no position for \['jointX'\] "
+                        r"\(joints heard: \['joint1', 'joint2'\]\)")),
     'no joint_states': (dict(robot=False, feedback_wait=0.3), _good,
                         (r"joint_states has no position for \['joint1', 'joint2'\] "
                          r'\(joints heard: none yet\)')),

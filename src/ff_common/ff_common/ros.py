@@ -19,6 +19,7 @@ from __future__ import annotations
 import array
 import collections
 import dataclasses
+import os
 import signal
 import threading
 from collections.abc import Callable, Iterable, Mapping
@@ -34,7 +35,8 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 __all__ = ['declare_config', 'read_config_values', 'changed_values', 'spin_node',
-           'stamp_from_ns', 'ns_from_stamp', 'diagnostic_array', 'ExecutorCalls']
+           'stamp_from_ns', 'ns_from_stamp', 'diagnostic_array', 'ExecutorCalls',
+           'EXECUTORS', 'EXECUTOR_ENV', 'requested_executor', 'events_unsupported']
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
@@ -133,15 +135,98 @@ def diagnostic_array(node: Node, level: bytes, topic: str, message: str,
     return arr
 
 
+#: The executors :func:`spin_node` runs a node with: ``'events'``, rclpy's
+#: ``rclpy.experimental.EventsExecutor`` (the default where it works), or ``'single'``,
+#: the ``SingleThreadedExecutor``.
+EXECUTORS = ('events', 'single')
+#: The environment variable that overrides the executor of every node started with
+#: :func:`spin_node`: ``FF_EXECUTOR=single`` forces the SingleThreadedExecutor.
+EXECUTOR_ENV = 'FF_EXECUTOR'
+
+
+def requested_executor(executor: str | None = None) -> str:
+    """The executor asked for: ``$FF_EXECUTOR`` if set, else ``executor``, else 'events'.
+
+    Raises
+    ------
+    ValueError
+        Either names something other than 'events' or 'single' (the message names
+        where it came from and the value).
+    """
+    env = os.environ.get(EXECUTOR_ENV, '').strip()
+    value, source = (env, EXECUTOR_ENV) if env else (executor or 'events', 'executor')
+    if value not in EXECUTORS:
+        raise ValueError(f'{source} must be one of {", ".join(EXECUTORS)}, got {value!r}')
+    return value
+
+
+def events_unsupported(node: Node) -> str:
+    """Why rclpy's EventsExecutor (Jazzy, rclpy 7.1) cannot spin ``node``; '' if it can.
+
+    * a guard condition (``ExecutorCalls``, ``create_guard_condition``): the
+      EventsExecutor raises ``RuntimeError('Guard conditions not supported')``
+      on its first spin;
+    * an action server or client: the EventsExecutor re-posts a task that awaits
+      an unfinished Future at once, in a busy loop, so an ``async`` execute
+      callback awaiting a Future keeps a core at 100 % for the whole goal
+      (measured: 1.07 s of CPU per second awaited), and it runs every action
+      event through ``asyncio.run``.
+    """
+    from rclpy.action import ActionClient, ActionServer
+
+    if any(True for _ in node.guards):
+        return 'the node has guard conditions, which it does not support'
+    for waitable in node.waitables:
+        if isinstance(waitable, (ActionServer, ActionClient)):
+            return ('the node has an action server or client, and it busy-loops on a task '
+                    'awaiting a Future (an async execute callback)')
+        if waitable.get_num_entities().num_guard_conditions:
+            return 'a waitable of the node holds guard conditions, which it does not support'
+    return ''
+
+
+def _make_executor(node: Node, requested: str) -> Any:
+    """The executor for ``node``, logging which one and, on a fallback, why."""
+    if requested == 'events':
+        reason = events_unsupported(node)
+        if not reason:
+            from rclpy.experimental import EventsExecutor
+
+            node.get_logger().info('executor: events (rclpy.experimental.EventsExecutor)')
+            return EventsExecutor()
+        reason = f'EventsExecutor not used: {reason}'
+    else:
+        reason = (f'{EXECUTOR_ENV}=single' if os.environ.get(EXECUTOR_ENV, '').strip()
+                  else 'executor=single')
+    node.get_logger().info(f'executor: single (SingleThreadedExecutor; {reason})')
+    return SingleThreadedExecutor()
+
+
 def spin_node(factory: Callable[[], Node], *, args: list[str] | None = None,
-              config_errors: tuple[type[BaseException], ...] = (ValueError,)) -> None:
+              config_errors: tuple[type[BaseException], ...] = (ValueError,),
+              executor: str | None = None) -> None:
     """The body of every node's ``main(args=None)`` (Jazzy shutdown conventions).
 
     Creates the node and spins it until SIGINT, SIGTERM or an external
     shutdown, then destroys it and calls ``rclpy.try_shutdown()``. Invalid
     start-up parameters (``config_errors``, or a wrong parameter type) are
     logged as one FATAL line naming the parameter and the value, and exit with
-    code 2 instead of a traceback.
+    code 2 instead of a traceback; so is an invalid ``FF_EXECUTOR``.
+
+    Executor: ``executor`` ('events' or 'single'; ``$FF_EXECUTOR`` overrides
+    it, default 'events'). 'events' runs the node on rclpy's
+    ``rclpy.experimental.EventsExecutor`` unless :func:`events_unsupported`
+    names a reason, and then falls back to the SingleThreadedExecutor; the
+    node logs one INFO line ``executor: ...`` saying which, and why. The
+    choice is made once, after the factory: a node that creates a guard
+    condition or an action later must ask for 'single'. Where it falls back
+    today: the compensator (its ``ExecutorCalls`` is a guard condition, and it
+    has an action server) and the servo simulator with ``command_source:
+    trajectory`` (an action server whose async execute callback awaits
+    Futures); the servo with ``stream`` or ``forward``, the recorder, the
+    planner and replay run on the EventsExecutor. ``FF_EXECUTOR=single``
+    forces the SingleThreadedExecutor everywhere (the baseline of
+    bench/bench_cpu.py).
 
     Notes
     -----
@@ -149,29 +234,45 @@ def spin_node(factory: Callable[[], Node], *, args: list[str] | None = None,
     node could no longer publish. Here SIGINT and SIGTERM only end the spin
     loop (within 0.1 s): ``destroy_node`` then runs with the context alive, so
     a node that commands a joint ends its stream with a controlled stop
-    before it goes away, and nothing prints a traceback.
+    before it goes away, and nothing prints a traceback. Upstream rclpy's
+    newer EventsExecutor installs a SIGINT/SIGTERM handler of its own when it
+    is made (one that shuts the context down; rclpy 7.1.6 here does not), so
+    the handlers here are installed again after it, and the previous ones
+    restored only once it is gone.
     """
+    try:
+        requested = requested_executor(executor)
+    except ValueError as exc:
+        rclpy.logging.get_logger('main').fatal(f'invalid executor: {exc}')
+        raise SystemExit(2) from None
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+
+    def install() -> dict[int, Any]:
+        return {sig: signal.signal(sig, lambda *_: stop.set())
                 for sig in (signal.SIGINT, signal.SIGTERM)}
-    node = None
-    executor = SingleThreadedExecutor()
+
+    previous = install()
+    node = ex = None
     try:
         node = factory()
-        executor.add_node(node)
+        ex = _make_executor(node, requested)
+        install()                 # over the EventsExecutor's own handler
+        ex.add_node(node)
         while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+            ex.spin_once(timeout_sec=0.1)
     except (*config_errors, InvalidParameterTypeException) as exc:
         rclpy.logging.get_logger('main').fatal(f'invalid parameters: {exc}')
         raise SystemExit(2) from None
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        executor.shutdown(timeout_sec=0.5)
+        if ex is not None:
+            ex.shutdown(timeout_sec=0.5)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        ex = None                 # dropped before the handlers are restored
         for sig, handler in previous.items():
             signal.signal(sig, handler)
 

@@ -77,7 +77,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ff_common.deadline import DeadlineStreamer, StreamStats
 from ff_common.cdr import encode_joint_trajectory
 from ff_common.ros import (ExecutorCalls, changed_values, declare_config, diagnostic_array,
-                           read_config_values, spin_node, stamp_from_ns)
+                           read_config_values, spin_node)
 from ff_common.taught import TrajectoryError
 from numpy.typing import NDArray
 from rcl_interfaces.msg import SetParametersResult
@@ -154,6 +154,8 @@ _PARAMS: dict[str, tuple[str, bool]] = {
     'start_delay': ('delay between ready and the first sample [s]', False),
     'wait_for_subscribers': ('stream only once this many subscribers matched', False),
     'feedback_timeout': ('joint_states older than this is stale [s]', False),
+    'feedback_wait': (('how long a trajectory waits for the first joint_states of a joint '
+                       'never heard [s]'), False),
     'start_tolerance': ('largest |y - r[0]| on any joint to start [rad]', False),
     'approach': ('prepend a smooth approach from the actual position to r[0]', False),
     'max_velocity': ('joint velocity limit of the approach [rad/s]', False),
@@ -393,6 +395,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                 names, default_path=cfg.path_tolerance, default_goal=cfg.goal_tolerance,
                 default_goal_time=cfg.goal_time, path=request.path_tolerance,
                 goal=request.goal_tolerance, goal_time=request.goal_time)
+            self._await_feedback(names, cfg.feedback_wait)
             start = self.feedback.positions(names, time.monotonic())
             prep = prepare(taught, cfg, start=start)
             duration = (prep.commands.shape[0] - 1) * cfg.period
@@ -422,6 +425,15 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                      if method == 'linear' else ''))
         self._publish_status(*self._selection_status)
         return run
+
+    def _await_feedback(self, names: tuple[str, ...], seconds: float) -> None:
+        """On the worker: give joints never heard ``seconds`` to be heard (start-up races)."""
+        end = time.monotonic() + seconds
+        if self.feedback.unknown(list(names)):
+            self.get_logger().info(f'waiting up to {seconds:g} s for joint_states of '
+                                   f'{self.feedback.unknown(list(names))}')
+        while self.feedback.unknown(list(names)) and time.monotonic() < end:
+            time.sleep(0.01)
 
     def _prepare_and_start(self, request: Request, cfg: CompensatorConfig) -> None:
         run = self._prepare(request, cfg)
@@ -641,20 +653,21 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         pub, controller, order = self.command_pub, self.controller_pub, run.order
         tolerance = run.tolerances.path
         goal = run.request.goal
+        # One message per output for the whole stream, refilled for every sample.
+        msg, command = JointState(name=names), Float64MultiArray()
+        stamp = msg.header.stamp
 
         def publish(n: int, due_ns: int) -> None:
             if self._pending_abort:       # found after sample n - 1: stop from sample n on
                 cause, self._pending_abort = self._pending_abort, ''
                 self.abort(cause)
             row = self._row(n).tolist()
-            msg = JointState()
-            msg.header.stamp = stamp_from_ns(due_ns)
-            msg.name = names
+            stamp.sec, stamp.nanosec = divmod(due_ns, 1_000_000_000)   # stamp_from_ns
             msg.position = row
             pub.publish(msg)
             if controller is not None:
-                controller.publish(Float64MultiArray(
-                    data=[row[k] for k in order] if order is not None else row))
+                command.data = [row[k] for k in order] if order is not None else row
+                controller.publish(command)
             if n % WATCH_EVERY == 0 and self.stop_plan is None:
                 self._watch(n, prep, names, tolerance)
             if goal is not None and n % FEEDBACK_EVERY == 0:

@@ -79,7 +79,8 @@ from ff_common.servo_model import SATURATION_RTOL, discretize_drive, quantize, s
 from ff_common.validation import (check_nonnegative, check_optional_positive, check_positive,
                                   check_vector)
 
-__all__ = ['REST_VELOCITY', 'Plant', 'DriveStep', 'DriveState', 'Drive', 'commands_differ']
+__all__ = ['REST_VELOCITY', 'Plant', 'DriveStep', 'DriveState', 'Drive', 'commands_differ',
+           'differ']
 
 #: Speed [rad/s] at or below which the drive counts as at rest (|y'| and |w|), and
 #: at or below which two successive commands, |u[n] - u[n-1]| / T, count as equal.
@@ -392,9 +393,19 @@ class Drive:
         self._kp, self._kv, self._period, self._w_max = new_kp, new_kv, new_period, new_w_max
         self._plant, self._p = new_plant, new_p
 
+    @property
+    def speed(self) -> float:
+        """The largest |y'| of any joint now [rad/s] (no copy of the state)."""
+        return float(np.max(np.abs(self._v)))
+
     def step(self, command: npt.ArrayLike) -> DriveStep:
         """Apply one command u[n] (J,) [rad] for one period and advance the state."""
-        u = check_vector('command', command, self._num_joints)
+        u = command
+        if not (type(u) is np.ndarray and u.dtype == np.float64
+                and u.shape == (self._num_joints,) and np.isfinite(u).all()):
+            # what check_vector returns for a finite float64 (J,) array is the array
+            # itself: checked in full only when it is anything else (the error names it)
+            u = check_vector('command', command, self._num_joints)
         y, v = self._y, self._v
         if self._p.ideal:
             self._y, self._v, w, saturated = step_kernel(y, v, u, self._kp, self._w_max,
@@ -418,4 +429,10 @@ def commands_differ(previous: npt.ArrayLike, current: npt.ArrayLike, period: flo
     """
     a = check_vector('previous', previous)
     b = check_vector('current', current, a.size)
-    return bool(np.max(np.abs(b - a)) / check_positive('period', period) > REST_VELOCITY)
+    return differ(a, b, check_positive('period', period))
+
+
+def differ(previous: NDArray[np.float64], current: NDArray[np.float64], period: float) -> bool:
+    """:func:`commands_differ` of two checked commands (finite, same shape; ``period``
+    > 0), without checking them again: the simulator's per-command path."""
+    return bool(np.max(np.abs(current - previous)) / period > REST_VELOCITY)

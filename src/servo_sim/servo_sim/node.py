@@ -184,7 +184,7 @@ from ff_common.ros import (changed_values, declare_config, diagnostic_array, ns_
 from ff_common.taught import TrajectoryError, from_joint_trajectory
 
 from .config import MODEL_FIELDS, ServoConfig, ServoConfigError, drive_mode, plant, validate
-from .drive import REST_VELOCITY, Drive, DriveStep, commands_differ
+from .drive import REST_VELOCITY, Drive, DriveStep, differ
 from .trajectory import (GoalRefused, Outcome, TrajectoryRun, first_point, join_first_point,
                          start_problem,
                          start_time, tolerance_vector)
@@ -338,6 +338,10 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
                          durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
         self.state_pub = self.create_publisher(JointState, 'joint_states', qos)
         self.input_pub = self.create_publisher(JointState, 'control_input', qos)
+        # One message per output, refilled for every step (control_input: velocity only).
+        self._state_msg = JointState(name=list(self.joint_names))
+        self._input_msg = JointState(name=list(self.joint_names))
+        self._known_names: tuple[list[str], NDArray[np.intp]] | None = None
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.command_sub: Any = None
         self.action_server: Any = None
@@ -471,8 +475,20 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
     # -- commands ---------------------------------------------------------------
     def _match(self, msg: JointState) -> NDArray[np.float64] | None:
         """The command in ``joint_names`` order, or None (rejected, counted, warned)."""
-        names = list(msg.name)
+        names = msg.name
         position = np.asarray(msg.position, dtype=float)
+        known = self._known_names
+        if (known is not None and names == known[0] and position.size == len(names)
+                and np.isfinite(position).all()):
+            # the names of the last valid command again: only the positions need checking
+            command = np.empty(len(self.joint_names))
+            command[known[1]] = position
+            return command
+        return self._match_new(list(names), position)
+
+    def _match_new(self, names: list[str], position: NDArray[np.float64]
+                   ) -> NDArray[np.float64] | None:
+        """:meth:`_match` in full: names, sizes and values checked; valid names are kept."""
         unknown = [n for n in names if n not in self._index]
         missing = [n for n in self.joint_names if n not in names]
         problem = ''
@@ -489,8 +505,10 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
         if problem:
             self._reject(problem)
             return None
+        scatter = np.array([self._index[n] for n in names], dtype=np.intp)
+        self._known_names = (names, scatter)
         command = np.empty(len(self.joint_names))
-        command[[self._index[n] for n in names]] = position
+        command[scatter] = position
         return command
 
     def _reject(self, problem: str) -> None:
@@ -540,29 +558,38 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
         """Make ``command`` the held one, step once, answer, and note whether it moves."""
         self._previous, self._command = self._command, command
         out = self._step(stamp_ns)
-        self._moving = (commands_differ(self._previous, command, self.cfg.period)
-                        or float(np.max(np.abs(self.drive.state.velocity))) > REST_VELOCITY)
+        # commands_differ of two commands checked already, and the drive's max |y'|
+        self._moving = (differ(self._previous, command, self.cfg.period)
+                        or self.drive.speed > REST_VELOCITY)
         return out
 
     def _step(self, stamp_ns: int) -> DriveStep:
-        """One model step with the held command; publish y(nT), y'(nT) and w[n]."""
+        """One model step with the held command; publish y(nT), y'(nT) and w[n].
+
+        The two messages are the node's own, refilled each step (under ``_lock``,
+        as every caller holds it): no message object per step.
+        """
         out = self.drive.step(self._command)
-        stamp = stamp_from_ns(stamp_ns)
-        state = JointState(name=self.joint_names, position=out.position.tolist(),
-                           velocity=out.velocity.tolist())
-        state.header.stamp = stamp
-        w = JointState(name=self.joint_names, velocity=out.control_input.tolist())
-        w.header.stamp = stamp
+        sec, nanosec = divmod(stamp_ns, _NS)          # stamp_from_ns, in place
+        state, w = self._state_msg, self._input_msg
+        stamp = state.header.stamp
+        stamp.sec, stamp.nanosec = sec, nanosec
+        state.position = out.position.tolist()
+        state.velocity = out.velocity.tolist()
+        stamp = w.header.stamp
+        stamp.sec, stamp.nanosec = sec, nanosec
+        w.velocity = out.control_input.tolist()
         self.state_pub.publish(state)
         self.input_pub.publish(w)
         return out
 
     def _broadcast(self, stamp_ns: int) -> None:
-        """Publish the current state without stepping (a parked drive)."""
-        state = JointState(name=self.joint_names,
-                           position=self.drive.measured_position.tolist(),
-                           velocity=self.drive.state.velocity.tolist())
-        state.header.stamp = stamp_from_ns(stamp_ns)
+        """Publish the current state without stepping (a parked drive; under ``_lock``)."""
+        state = self._state_msg
+        stamp = state.header.stamp
+        stamp.sec, stamp.nanosec = divmod(stamp_ns, _NS)
+        state.position = self.drive.measured_position.tolist()
+        state.velocity = self.drive.state.velocity.tolist()
         self.state_pub.publish(state)
 
     # -- the drive clock ----------------------------------------------------------
