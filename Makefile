@@ -82,6 +82,7 @@ bench: build
 	$(RUN) python bench/bench_cell.py
 	$(RUN) python bench/bench_recorder.py
 	$(RUN) python bench/bench_pairs.py
+	$(RUN) python bench/bench_cpu.py
 
 table1: build
 	$(RUN) ros2 run ff_bringup table1
