@@ -78,7 +78,9 @@ def _publish_elsewhere(data: bytes, tmp_path) -> tuple[subprocess.Popen, float]:
     Returns the process and the monotonic time of its publish call."""
     path = tmp_path / 'taught.cdr'
     path.write_bytes(data)
-    proc = subprocess.Popen([sys.executable, '-c', _PUBLISHER, str(path), '10'],
+    # It stays until the test kills it: a latched sample lives only as long as its writer,
+    # and 40 MB to a reader still matching on a loaded machine can take longer than 10 s.
+    proc = subprocess.Popen([sys.executable, '-c', _PUBLISHER, str(path), '300'],
                             stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
     return proc, float(proc.stdout.readline())
@@ -107,7 +109,7 @@ def _run(launch, probe, tmp_path):
                 pytest.fail(f'the compensator exited with {comp.popen.returncode}:\n'
                             f'{comp.output()[-3000:]}')
             if time.monotonic() - t0 > 120:
-                pytest.fail('the stream did not start within 120 s')
+                pytest.fail(f'the stream did not start within 120 s:\n{comp.output()[-3000:]}')
             t_call = time.monotonic() - t0
             _, latency = caller.call(GetState, '/ff_compensator/get_state')
             calls.append((t_call, latency))

@@ -38,7 +38,7 @@
     goal_time: 0.0                # s, time after the trajectory's end to reach goal_tolerance (as a JTC's constraints.goal_time)
     # -- the cell contract: feedback, limits, stops
     feedback_timeout: 0.1         # s, joint_states older than this is stale: nothing starts, a running stream stops
-    feedback_wait: 3.0            # s, a trajectory waits this long for the first joint_states of a joint never heard
+    feedback_wait: 5.0            # s, a trajectory waits this long for the first joint_states of a joint never heard
     start_tolerance: 0.01         # rad, largest |y - r[0]| on any joint for a trajectory to start
     approach: false               # -, prepend a smooth approach from the robot's position to r[0] instead of refusing
     max_velocity: 1.0             # rad/s, joint velocity limit of the approach

@@ -87,9 +87,9 @@ class CompensatorConfig:
         running stream ends with a controlled stop.
     feedback_wait : float
         How long [s] a trajectory waits for the first ``joint_states`` of a
-        joint never heard yet before it is refused (default 3 s: nodes started
+        joint never heard yet before it is refused (default 5 s: nodes started
         together, e.g. by a launch file, discover each other within one Fast
-        DDS announcement period; the latched taught_data can arrive first).
+        DDS announcement period, 3 s; the latched taught_data can arrive first).
     start_tolerance : float
         Largest distance [rad] between the robot's position and r[0] on any
         joint for a trajectory to start; beyond it the trajectory is refused
@@ -172,7 +172,7 @@ class CompensatorConfig:
     start_delay: float = 0.2
     wait_for_subscribers: int = 0
     feedback_timeout: float = 0.1
-    feedback_wait: float = 3.0
+    feedback_wait: float = 5.0
     start_tolerance: float = 0.01
     approach: bool = False
     max_velocity: float = 1.0
