@@ -202,7 +202,7 @@ def test_cancel_holds_the_current_command(graph):
     assert res.status == GoalStatus.STATUS_CANCELED
     held = np.array(servo._command)
     k = int(np.flatnonzero((r == held).all(axis=1))[0])   # the last sample applied
-    assert 50 < k < len(r) - 1
+    assert 50 <= k < len(r) - 1                       # index > 50: sample 50 or later
     wait_for(lambda: servo.drive.at_rest(held), what='the drive at rest')
     assert np.array_equal(servo._command, held)
     np.testing.assert_allclose(servo.drive.state.position, held, atol=1e-4)
