@@ -91,7 +91,10 @@ def test_compensator_killed_mid_stream_servo_errors_and_holds(launch, probe):
 def test_stale_feedback_mid_stream_stream_aborts(launch, probe):
     r = ramp_trajectory(2000)
     robot = FakeRobot(probe.node, positions=r[0])
-    start_cell(launch, probe, None)
+    # The probe's robot shares the test process's executor with 500 Hz of commands: on
+    # this loaded machine its 10 ms messages can pause past 0.1 s and end the stream
+    # before the silence this test makes (seen in CI); 0.3 s keeps the point.
+    start_cell(launch, probe, None, compensator={'feedback_timeout': 0.3})
     probe.taught.publish(trajectory_msg(r))
     wait_for(lambda: len(probe.commands) >= 600, timeout=30, what='the stream under way')
     robot.silence()

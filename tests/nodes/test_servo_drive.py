@@ -32,7 +32,9 @@ pytestmark = pytest.mark.ros
 QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 NAMES = ['joint1', 'joint2', 'joint3']
 KP, KV, T, W_M = 37.5, 150.0, 0.002, 0.7
-COMMAND_TIMEOUT = 0.1
+#: 0.3 s, not the 0.1 s default: this test process publishes the commands itself, and a
+#: pause of its executor past 0.1 s mid-stream counted as a second stop (seen in CI).
+COMMAND_TIMEOUT = 0.3
 STAMP_SEC = 100       # commands' stamps: their answers are told apart from the broadcast
 
 
