@@ -230,7 +230,6 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self.goals_finished: dict[str, int] = {}
         self._goals: dict[bytes, GoalRun] = {}
         self._forwarded: Forwarded | None = None
-        self._last_publish = 0.0
         self._create_entities()
         if self.cfg.autostart:
             self.trigger_configure()
@@ -269,7 +268,6 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self.create_service(Trigger, '~/start', self._on_start)
         self.create_service(Trigger, '~/stop', self._on_stop)
         self.create_timer(1.0, self._publish_diagnostics)
-        self.create_timer(WATCH_EVERY * self.cfg.period, self._watch_peer)
 
     # -- lifecycle ------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -660,7 +658,6 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         stamp = msg.header.stamp
 
         def publish(n: int, due_ns: int) -> None:
-            self._last_publish = time.monotonic()
             if self._pending_abort:       # found after sample n - 1: stop from sample n on
                 cause, self._pending_abort = self._pending_abort, ''
                 self.abort(cause)
@@ -706,34 +703,6 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         elif self.robot_pub.get_subscription_count() == 0:
             self._pending_abort = f'{self.robot_pub.topic_name} lost every subscriber'
 
-    def _watch_peer(self) -> None:
-        """The executor's half of the watchdog: feedback that stopped while commands went out.
-
-        A publish to a peer that died can block the stream thread for seconds (Fast DDS
-        waits for its transport's health check), and with it the stream thread's own
-        watchdog. Feedback older than ``feedback_timeout`` whose last message came
-        before the last command sent is a dead robot, not our own stall (a lockstep drive
-        answers after the command): the ERROR goes out at once, and the stream stops
-        from its next sample.
-        """
-        streamer, prep = self.streamer, self._stream_prep
-        if (streamer is None or not streamer.running or prep is None or self.stop_plan
-                is not None or self._pending_abort or self._abort_reason):
-            return
-        names = list(prep.taught.joint_names)
-        now = time.monotonic()
-        age = self.feedback.age(names, now)
-        if (age <= self.feedback.timeout or now < self._feedback_grace_until
-                or now - age >= self._last_publish):
-            return
-        try:
-            self.feedback.positions(names, now)
-        except FeedbackError as exc:
-            cause = f'feedback lost: {exc}'
-            self._pending_abort = self._abort_reason = cause
-            self.get_logger().error(f'stream aborted, stopping: {cause}')
-            self._publish_diagnostics()
-
     def _on_stall(self, n: int, lateness: float) -> None:
         prep = self._stream_prep          # the running stream's own policy, not a later change
         cfg = prep.config if prep is not None else self.cfg
@@ -759,9 +728,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         if self.stop_plan is not None:
             self.get_logger().warn(f'while stopping: {cause}', throttle_duration_sec=1.0)
             return
-        if self._abort_reason != cause:     # else the executor's watchdog said it already
-            self.get_logger().error(f'stream aborted, stopping: {cause}')
         self._abort_reason = cause
+        self.get_logger().error(f'stream aborted, stopping: {cause}')
         self.end_stream(f'aborted: {cause}')
         self._publish_diagnostics()
 
