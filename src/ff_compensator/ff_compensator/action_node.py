@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -99,7 +99,6 @@ class Run:
     tolerances: Tolerances
     delay: float
     order: NDArray[np.intp] | None = None
-    goal_reached_by: float = field(default=0.0)
 
 
 def check_joints(names: Sequence[str], cfg: CompensatorConfig) -> None:

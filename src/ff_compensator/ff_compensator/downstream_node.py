@@ -76,7 +76,6 @@ class Forwarded:
     progress_ns: int = 0            # when it was there [ns, system clock]
     stopping: bool = False
     stop_reason: str = ''
-    stop_handle: Any = None
     stop_refused: bool = False      # the controller refused the stop goal: canceled instead
     finished: bool = False
 
@@ -158,9 +157,7 @@ class Downstream:
             on_result(fwd, GoalStatus.STATUS_ABORTED, FollowJointTrajectory.Result.INVALID_GOAL,
                       f'{self.action} rejected the {"stop" if is_stop else "trajectory"} goal')
             return
-        if is_stop:
-            fwd.stop_handle = handle
-        else:
+        if not is_stop:
             fwd.handle = handle
         handle.get_result_async().add_done_callback(
             lambda f: self._done(fwd, f.result(), is_stop, on_result))
