@@ -49,16 +49,15 @@ from typing import Any
 
 from rcl_interfaces.msg import ParameterEvent, SetParametersResult
 from rcl_interfaces.srv import GetParameters, ListParameters
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
-from rclpy.type_support import check_is_valid_msg_type
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.rosbag2.writer import WriterError
 
-from ff_common.ros import changed_values, declare_config, read_config_values, spin_node
+from ff_common.ros import (changed_values, declare_config, read_config_values, spin_node,
+                           untracked_subscription)
 
 from .bag import CUSTOM_KEYS, TYPESTORE, default_bag_path, message_class, qos_from_rclpy
 from .record_config import RecorderConfig, RecorderConfigError, validate
@@ -97,17 +96,6 @@ class _Tap:
         self.topic, self.handle, self.msg_type, self.conn = topic, handle, msg_type, conn
         self.inspect = inspect
         self.last = 0
-
-
-def _take_handle(node: Node, msg_type: Any, topic: str, qos: QoSProfile) -> Any:
-    """A subscription of ``node`` to ``topic`` that no executor sees: rclpy's own C
-    subscription object (what ``Node.create_subscription`` wraps, rclpy 7.1), drained
-    with ``take_message(msg_type, raw=True)`` -> ``(bytes, message info)`` or None.
-    Unlike create_subscription it adds no QoS-event handler (the incompatible-QoS
-    warning) and declares no QoS-override parameters; the recorder uses neither."""
-    check_is_valid_msg_type(msg_type)      # loads the type support, as create_subscription
-    with node.handle:
-        return _rclpy.Subscription(node.handle, msg_type, topic, qos.get_c_qos_profile())
 
 
 def _matching_qos(offered: list[Any]) -> QoSProfile:
@@ -198,7 +186,7 @@ class RecorderNode(Node):
                     topic, msgtype, typestore=TYPESTORE,
                     offered_qos_profiles=[qos_from_rclpy(q) for q in offered])
                 cls = message_class(msgtype)
-                handle = _take_handle(self, cls, topic, _matching_qos(offered))
+                handle = untracked_subscription(self, cls, topic, _matching_qos(offered))
             except (WriterError, KeyError, ImportError, AttributeError, ValueError) as exc:
                 self.get_logger().error(f'cannot record {topic} ({msgtype}): {exc}',
                                         throttle_duration_sec=5.0)

@@ -22,6 +22,7 @@ import dataclasses
 import os
 import signal
 import threading
+import time
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
@@ -31,12 +32,16 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
+from rclpy.type_support import check_is_valid_msg_type
 
 __all__ = ['declare_config', 'read_config_values', 'changed_values', 'spin_node',
            'stamp_from_ns', 'ns_from_stamp', 'diagnostic_array', 'ExecutorCalls',
-           'EXECUTORS', 'EXECUTOR_ENV', 'requested_executor', 'events_unsupported']
+           'EXECUTORS', 'EXECUTOR_ENV', 'requested_executor', 'events_unsupported',
+           'untracked_subscription', 'PolledSubscription']
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
@@ -304,3 +309,80 @@ class ExecutorCalls:
     def _drain(self) -> None:
         while self._queue:
             self._queue.popleft()()
+
+
+def untracked_subscription(node: Node, msg_type: Any, topic: str, qos: QoSProfile) -> Any:
+    """A subscription of ``node`` to ``topic`` that no executor waits on.
+
+    rclpy's own C subscription object (what ``Node.create_subscription`` wraps,
+    rclpy 7.1): drain it with ``take_message(msg_type, raw)``, which returns
+    ``(message or bytes, message info)`` or None, and end it with
+    ``destroy_when_not_in_use()``. The topic name is expanded and remapped by
+    rcl as for any subscription. Unlike ``create_subscription`` it adds no
+    QoS-event handler and declares no QoS-override parameters, and a message
+    costs no executor wake-up and no callback: the reason to use it for a
+    high-rate topic read in batches (the recorder) or on demand (the
+    compensator's joint_states).
+    """
+    check_is_valid_msg_type(msg_type)      # loads the type support, as create_subscription
+    with node.handle:
+        return _rclpy.Subscription(node.handle, msg_type, topic, qos.get_c_qos_profile())
+
+
+class PolledSubscription:
+    """A subscription read on demand, from any thread, with middleware receive times.
+
+    No executor waits on it (:func:`untracked_subscription`): whoever needs
+    the latest messages calls :meth:`drain`, which hands every message the
+    middleware holds, oldest first, to a handler together with its receive
+    time. That time is when the middleware got the message (rmw's
+    ``received_timestamp``), so a reader whose executor or thread was busy
+    sees the message's true age, not the moment it got round to it.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        The node the subscription belongs to.
+    msg_type : type
+        The message class.
+    topic : str
+        Topic name (relative names are expanded and remapped as usual).
+    qos : rclpy.qos.QoSProfile
+        Its depth is how many messages are kept between two drains.
+    """
+
+    def __init__(self, node: Node, msg_type: Any, topic: str, qos: QoSProfile) -> None:
+        self._handle = untracked_subscription(node, msg_type, topic, qos)
+        self._msg_type = msg_type
+        self._lock = threading.Lock()
+        self._destroyed = False
+        self.topic_name: str = self._handle.get_topic_name()
+
+    def drain(self, handler: Callable[[Any, float], None]) -> int:
+        """Call ``handler(message, received)`` for every message held; return how many.
+
+        ``received`` is the receive time on :func:`time.monotonic`'s clock [s]
+        (converted from the middleware's system-clock stamp, never later than
+        now; now itself when the middleware gives none). Thread-safe: the
+        handler runs under a lock, so messages are handled in order even when
+        two threads drain at once. After :meth:`destroy`, nothing.
+        """
+        count = 0
+        with self._lock:
+            if self._destroyed:
+                return 0
+            take, msg_type = self._handle.take_message, self._msg_type
+            now = time.monotonic()
+            offset = now - time.time_ns() * 1e-9
+            while (got := take(msg_type, False)) is not None:
+                stamp = got[1]['received_timestamp']
+                handler(got[0], min(stamp * 1e-9 + offset, now) if stamp else now)
+                count += 1
+        return count
+
+    def destroy(self) -> None:
+        """End the subscription (idempotent; a later :meth:`drain` takes nothing)."""
+        with self._lock:
+            if not self._destroyed:
+                self._destroyed = True
+                self._handle.destroy_when_not_in_use()
