@@ -270,3 +270,33 @@ def test_spin_node_invalid_executor_exits_2_naming_it():
     assert code == 2, out
     assert "FATAL" in out and "FF_EXECUTOR must be one of events, single, got 'threads'" in out
     assert 'Traceback' not in out, out
+
+
+def test_polled_subscription_gives_messages_in_order_with_receive_times(graph):
+    """ff_common.ros.PolledSubscription: no executor callback; drain() hands every message
+    waiting, oldest first, with its middleware receive time on the monotonic clock, also
+    when it is read long after it arrived (the point: a busy reader sees the true age)."""
+    node = graph.node('polled')
+    sub = ros.PolledSubscription(node, JointState, 'polled_states', QOS)
+    pub = node.create_publisher(JointState, 'polled_states', QOS)
+    assert sub.topic_name == '/polled_states'
+    wait_for(lambda: pub.get_subscription_count() >= 1, what='the polled subscription matched')
+    time.sleep(0.3)
+    before = time.monotonic()
+    for k in range(5):
+        pub.publish(JointState(name=['a'], position=[float(k)]))
+    time.sleep(0.5)                       # read late: the receive times stay the arrival's
+    got: list[tuple[float, float]] = []
+    read = time.monotonic()
+    wait_for(lambda: sub.drain(lambda m, t: got.append((m.position[0], t))) >= 0
+             and len(got) == 5, what='five messages drained')
+    assert sub.drain(lambda m, t: got.append((m.position[0], t))) == 0
+    assert [v for v, _ in got] == [0.0, 1.0, 2.0, 3.0, 4.0]
+    stamps = [t for _, t in got]
+    assert stamps == sorted(stamps)
+    # from the system clock, converted (a few us of jitter); well before the read
+    assert before - 0.005 <= stamps[0] and stamps[-1] < read - 0.25
+    sub.destroy()
+    sub.destroy()
+    pub.publish(JointState(name=['a'], position=[5.0]))
+    assert sub.drain(lambda m, t: got.append((m.position[0], t))) == 0

@@ -77,7 +77,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ff_common.deadline import DeadlineStreamer, StreamStats
 from ff_common.cdr import encode_joint_trajectory
 from ff_common.ros import (ExecutorCalls, changed_values, declare_config, diagnostic_array,
-                           read_config_values, spin_node)
+                           PolledSubscription, read_config_values, spin_node)
 from ff_common.taught import TrajectoryError
 from numpy.typing import NDArray
 from rcl_interfaces.msg import SetParametersResult
@@ -118,10 +118,14 @@ TOPIC_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
 
 #: joint_states: best effort matches both reliable and best-effort publishers (a
-#: joint_state_broadcaster publishes reliable; many drivers best effort); only the
-#: latest state matters.
-FEEDBACK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
+#: joint_state_broadcaster publishes reliable; many drivers best effort). Read on
+#: demand (:class:`ff_common.ros.PolledSubscription`), at least every
+#: FEEDBACK_POLL: 100 messages hold 0.2 s of a 500 Hz topic, so no joint's latest
+#: state is lost between two reads even when several publishers share the topic.
+FEEDBACK_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT,
                           durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+#: The executor reads joint_states (and runs its half of the watchdog) this often [s].
+FEEDBACK_POLL = 0.02
 
 #: The watchdog looks at the feedback every this many samples (20 ms at 2 ms).
 WATCH_EVERY = 10
@@ -230,6 +234,9 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self.goals_finished: dict[str, int] = {}
         self._goals: dict[bytes, GoalRun] = {}
         self._forwarded: Forwarded | None = None
+        self._last_publish = 0.0
+        self._last_poll = 0.0
+        self._peer_grace_until = 0.0
         self._create_entities()
         if self.cfg.autostart:
             self.trigger_configure()
@@ -264,7 +271,10 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             self, FollowJointTrajectory, '~/follow_joint_trajectory',
             execute_callback=self._execute_goal, goal_callback=self._on_goal,
             cancel_callback=self._on_cancel)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_states, FEEDBACK_QOS)
+        # No executor callback per message: at 500 Hz the wake-ups would be most of the
+        # node's CPU, and a busy executor would make the feedback look older than it is.
+        self.joint_states = PolledSubscription(self, JointState, 'joint_states', FEEDBACK_QOS)
+        self.create_timer(FEEDBACK_POLL, self._on_feedback_timer)
         self.create_service(Trigger, '~/start', self._on_start)
         self.create_service(Trigger, '~/stop', self._on_stop)
         self.create_timer(1.0, self._publish_diagnostics)
@@ -324,10 +334,26 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         return SetParametersResult(successful=True)
 
     # -- feedback and taught data ---------------------------------------------------
-    def _on_joint_states(self, msg: JointState) -> None:
-        problem = self.feedback.update(list(msg.name), list(msg.position), time.monotonic())
+    def _read_feedback(self) -> None:
+        """Take every joint_states message waiting, each with its middleware receive time
+        (any thread: the worker, the stream thread and the executor all read it)."""
+        self.joint_states.drain(self._on_joint_state)
+
+    def _on_joint_state(self, msg: JointState, received: float) -> None:
+        problem = self.feedback.update(msg.name, msg.position, received)
         if problem:
             self.get_logger().warn(f'{problem}; ignored', throttle_duration_sec=1.0)
+
+    def _on_feedback_timer(self) -> None:
+        now = time.monotonic()
+        if now - self._last_poll > FEEDBACK_POLL + 0.5 * self.feedback.timeout:
+            # The executor was late: the whole process may have been (SIGSTOP, a loaded
+            # machine), its middleware threads too, so the feedback gets feedback_timeout
+            # to show its messages before this half of the watchdog judges it again.
+            self._peer_grace_until = now + self.feedback.timeout
+        self._last_poll = now
+        self._read_feedback()
+        self._watch_peer()
 
     def _reject(self, what: str, request: Request | None = None, code: int = INVALID_GOAL, *,
                 source: str = 'taught_data', goal: GoalRun | None = None) -> None:
@@ -396,6 +422,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                 default_goal_time=cfg.goal_time, path=request.path_tolerance,
                 goal=request.goal_tolerance, goal_time=request.goal_time)
             self._await_feedback(names, cfg.feedback_wait)
+            self._read_feedback()
             start = self.feedback.positions(names, time.monotonic())
             prep = prepare(taught, cfg, start=start)
             duration = (prep.commands.shape[0] - 1) * cfg.period
@@ -434,6 +461,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                                    f'{self.feedback.unknown(list(names))}')
         while self.feedback.unknown(list(names)) and time.monotonic() < end:
             time.sleep(0.01)
+            self._read_feedback()
 
     def _prepare_and_start(self, request: Request, cfg: CompensatorConfig) -> None:
         run = self._prepare(request, cfg)
@@ -540,6 +568,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         goal = run.request.goal
         assert goal is not None
         names = list(run.prep.taught.joint_names)
+        self._read_feedback()
         now = time.monotonic()
         try:
             y = self.feedback.positions(names, now)
@@ -618,6 +647,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         """Check the start state once more, then start the deadline thread."""
         cfg = prep.config
         names = list(prep.taught.joint_names)
+        self._read_feedback()
         try:
             y = self.feedback.positions(names, time.monotonic())
         except FeedbackError as exc:
@@ -658,6 +688,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         stamp = msg.header.stamp
 
         def publish(n: int, due_ns: int) -> None:
+            self._last_publish = time.monotonic()
             if self._pending_abort:       # found after sample n - 1: stop from sample n on
                 cause, self._pending_abort = self._pending_abort, ''
                 self.abort(cause)
@@ -687,6 +718,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                tolerance: NDArray[np.float64]) -> None:
         """The watchdog, on the stream thread after sample n: feedback, path error,
         subscribers. A cause found here stops the stream from sample n + 1 on."""
+        self._read_feedback()
         now = time.monotonic()
         if self.feedback.unknown(names) or (self.feedback.age(names, now) > self.feedback.timeout
                                             and now >= self._feedback_grace_until):
@@ -703,12 +735,44 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         elif self.robot_pub.get_subscription_count() == 0:
             self._pending_abort = f'{self.robot_pub.topic_name} lost every subscriber'
 
+    def _watch_peer(self) -> None:
+        """The executor's half of the watchdog: feedback that stopped while commands went out.
+
+        A publish to a peer that died can block the stream thread for seconds (Fast DDS
+        waits for its transport's health check), and with it the stream thread's own
+        watchdog. The feedback's age here is the middleware's (receive times), not the
+        executor's, so a busy executor cannot fake it. Feedback older than
+        ``feedback_timeout`` whose last message came before the last command sent is a
+        dead robot, not our own stall (a lockstep drive answers after the command): the
+        ERROR goes out at once, and the stream stops from its next sample. After a late
+        executor (the process itself may have stalled) it waits ``feedback_timeout``.
+        """
+        streamer, prep = self.streamer, self._stream_prep
+        if (streamer is None or not streamer.running or prep is None or self.stop_plan
+                is not None or self._pending_abort or self._abort_reason):
+            return
+        names = list(prep.taught.joint_names)
+        now = time.monotonic()
+        age = self.feedback.age(names, now)
+        if (age <= self.feedback.timeout or now < max(self._feedback_grace_until,
+                                                      self._peer_grace_until)
+                or now - age >= self._last_publish):
+            return
+        try:
+            self.feedback.positions(names, now)
+        except FeedbackError as exc:
+            cause = f'feedback lost: {exc}'
+            self._pending_abort = self._abort_reason = cause
+            self.get_logger().error(f'stream aborted, stopping: {cause}')
+            self._publish_diagnostics()
+
     def _on_stall(self, n: int, lateness: float) -> None:
         prep = self._stream_prep          # the running stream's own policy, not a later change
         cfg = prep.config if prep is not None else self.cfg
         # The stream itself was late: a robot that answers commands (a lockstep drive)
         # had nothing to answer, so its feedback gets feedback_timeout to resume, if it
         # was fresh when the stall began (constant stalls cannot hide a dead robot).
+        self._read_feedback()
         now = time.monotonic()
         names = list(prep.taught.joint_names) if prep is not None else []
         if self.feedback.age(names, now) - lateness <= self.feedback.timeout:
@@ -728,8 +792,9 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         if self.stop_plan is not None:
             self.get_logger().warn(f'while stopping: {cause}', throttle_duration_sec=1.0)
             return
+        if self._abort_reason != cause:     # else the executor's watchdog said it already
+            self.get_logger().error(f'stream aborted, stopping: {cause}')
         self._abort_reason = cause
-        self.get_logger().error(f'stream aborted, stopping: {cause}')
         self.end_stream(f'aborted: {cause}')
         self._publish_diagnostics()
 
@@ -986,6 +1051,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         if self.streamer is not None:
             self.streamer.stop()
             self.streamer.join(1.0)
+        self.joint_states.destroy()
         super().destroy_node()
 
 
