@@ -47,9 +47,13 @@ def processes():
         proc.terminate()
     for proc in procs:
         try:
-            proc.wait(10)
+            out, _ = proc.communicate(timeout=10)
         except subprocess.TimeoutExpired:
             proc.kill()
+            out, _ = proc.communicate()
+        # pytest shows this with a failing test's report: what each process said
+        print(f'--- {proc.args[0]} exited {proc.returncode}:\n'
+              f'{(out or b"").decode(errors="replace")[-4000:]}')
 
 
 def test_remapped_compensator_and_servo_processes(graph, processes):
