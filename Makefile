@@ -70,19 +70,24 @@ lint: setup
 test: lint build
 	$(RUN) python -m pytest $(PYTEST_ARGS)
 
+# Each bench's stdout goes to the terminal (unbuffered: -u) and to $(BENCH_OUT)/<bench>.txt;
+# then bench/summary.py prints one table of every figure beside its baseline from those
+# files (README, "What `make bench` prints"). A failing bench does not hide the others'
+# figures: all run, the table is printed, then the target fails naming the failed ones.
+BENCH_OUT ?= build/bench
+BENCHES := bench_core bench_planner bench_stream bench_stop bench_stall bench_cdr \
+	bench_selection bench_startup bench_cell bench_recorder bench_pairs bench_cpu
+
 bench: build
-	$(RUN) python bench/bench_core.py
-	$(RUN) python bench/bench_planner.py
-	$(RUN) python bench/bench_stream.py
-	$(RUN) python bench/bench_stop.py
-	$(RUN) python bench/bench_stall.py
-	$(RUN) python bench/bench_cdr.py
-	$(RUN) python bench/bench_selection.py
-	$(RUN) python bench/bench_startup.py
-	$(RUN) python bench/bench_cell.py
-	$(RUN) python bench/bench_recorder.py
-	$(RUN) python bench/bench_pairs.py
-	$(RUN) python bench/bench_cpu.py
+	mkdir -p $(BENCH_OUT)
+	rm -f $(BENCH_OUT)/bench_*.txt
+	@failed=''; for b in $(BENCHES); do \
+	  echo "== $$b"; \
+	  (set -o pipefail; $(RUN) python -u bench/$$b.py | tee $(BENCH_OUT)/$$b.txt) \
+	    || failed="$$failed $$b"; \
+	done; \
+	$(RUN) python bench/summary.py $(BENCH_OUT); \
+	if [ -n "$$failed" ]; then echo "make bench: failed:$$failed"; exit 1; fi
 
 table1: build
 	$(RUN) ros2 run ff_bringup table1
