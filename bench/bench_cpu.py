@@ -55,6 +55,14 @@ Modes, alternating in one run (``--repeat`` times each, default 3):
   SingleThreadedExecutor where not (the compensator: guard conditions and an
   action server). The executor each process used is read from its log.
 
+* **callbacks** (when git has ``--baseline-commit``, default
+  :data:`BASELINE_COMMIT`): as default, but the compensator's ``node.py`` is
+  that commit's, the last one that took ``joint_states`` in an executor
+  callback per message (saved into a temporary copy of the package, put
+  first on the compensator's PYTHONPATH). Against it, the compensator row
+  shows what reading ``joint_states`` on demand
+  (``ff_common.ros.PolledSubscription``) saves, in the same run.
+
 Every run has a fresh ROS_DOMAIN_ID and localhost-only discovery; every
 process is stopped (SIGINT, the recorder first) before the next run starts.
 
@@ -112,6 +120,9 @@ STREAMS = ('/modified_taught_data', '/joint_states', '/control_input')
 #: The compensator's trajectory input that honours header.stamp (a JTC's ~/joint_trajectory).
 TRAJECTORY_TOPIC = '/ff_compensator/joint_trajectory'
 MODES = ('single', 'default')
+#: The last commit whose compensator took joint_states in an executor callback.
+BASELINE_COMMIT = 'e1c95be'
+BASELINE_MODE = 'callbacks'
 LEAD_S = 2.0            # the trajectory's stamp ahead of its publication
 WARMUP_S = 1.0          # window starts this long after the first sample is due
 TAIL_S = 0.5            # and ends this long before the last one is due
@@ -214,10 +225,30 @@ MAIN_MODULES = {'servo_sim': 'servo_sim.node', 'recorder': 'ff_bringup.record',
                 'ff_compensator': 'ff_compensator.node'}
 
 
+def baseline_overlay(commit: str, work: Path) -> Path | None:
+    """A copy of the ff_compensator package with ``node.py`` from ``commit`` (None
+    without git or the commit): put first on PYTHONPATH, it replaces the installed one."""
+    source = ROOT / 'src' / 'ff_compensator' / 'ff_compensator'
+    got = subprocess.run(['git', '-C', str(ROOT), 'show',
+                          f'{commit}:src/ff_compensator/ff_compensator/node.py'],
+                         capture_output=True, text=True, check=False)
+    if got.returncode != 0:
+        print(f'bench_cpu: no baseline ({got.stderr.strip()}); {BASELINE_MODE} not run',
+              file=sys.stderr)
+        return None
+    overlay = work / 'baseline'
+    shutil.copytree(source, overlay / 'ff_compensator',
+                    ignore=shutil.ignore_patterns('__pycache__'))
+    (overlay / 'ff_compensator' / 'node.py').write_text(got.stdout)
+    return overlay
+
+
 def start(env: dict[str, str], logs: Path, taught: TaughtData, bag: Path,
-          cprofile: bool = False) -> dict[str, subprocess.Popen[bytes]]:
+          cprofile: bool = False, overlay: Path | None = None
+          ) -> dict[str, subprocess.Popen[bytes]]:
     """servo_sim, recorder, compensator (subscribers first), as pipeline.py starts them
-    (with ``cprofile``: their ``main`` under :func:`profiled_main` instead)."""
+    (with ``cprofile``: their ``main`` under :func:`profiled_main` instead; with
+    ``overlay``: the compensator's package from there, see :func:`baseline_overlay`)."""
     specs = [
         ('servo_sim', 'servo_sim', 'node',
          {'mode': 'lockstep', 'joint_names': list(taught.joint_names),
@@ -231,9 +262,14 @@ def start(env: dict[str, str], logs: Path, taught: TaughtData, bag: Path,
     for name, package, exe, params in specs:
         cmd = ([sys.executable, __file__, '--child-profile', str(logs / f'{name}.prof'),
                 MAIN_MODULES[name], '--'] if cprofile else [executable(package, exe)])
+        own = env
+        if overlay is not None and name == 'ff_compensator':
+            own = {**env, 'PYTHONPATH': os.pathsep.join(
+                [str(overlay), *filter(None, [env.get('PYTHONPATH')])])}
+            cmd = [sys.executable, '-c', 'from ff_compensator.node import main; main()']
         with (logs / f'{name}.log').open('wb') as out:
             procs[name] = subprocess.Popen([*cmd, *ros_args(params)],
-                                           env=env, stdout=out, stderr=subprocess.STDOUT,
+                                           env=own, stdout=out, stderr=subprocess.STDOUT,
                                            start_new_session=True)
     return procs
 
@@ -307,7 +343,7 @@ def window(procs: dict[str, subprocess.Popen[bytes]], t_first: float, t_last: fl
 
 
 def run_once(mode: str, taught: TaughtData, work: Path, profile: Path | None = None,
-             cprofile: bool = False) -> dict[str, Any]:
+             cprofile: bool = False, overlay: Path | None = None) -> dict[str, Any]:
     """One pipeline run in ``mode``; CPU per node, the executors used, the stream's counts."""
     from trajectory_planner.node import taught_data_bytes
 
@@ -318,7 +354,8 @@ def run_once(mode: str, taught: TaughtData, work: Path, profile: Path | None = N
         env['FF_EXECUTOR'] = 'single'
     logs = Path(tempfile.mkdtemp(prefix=f'{mode}_', dir=work))
     harness = Harness(int(env['ROS_DOMAIN_ID']))
-    procs = start(env, logs, taught, logs / 'bag', cprofile)
+    procs = start(env, logs, taught, logs / 'bag', cprofile,
+                  overlay if mode == BASELINE_MODE else None)
     try:
         harness.wait_ready(procs)
         stamp_ns = time.time_ns() + int(LEAD_S * 1e9)
@@ -374,37 +411,45 @@ def summary(values: list[float]) -> dict[str, Any]:
 def print_table(runs: list[dict[str, Any]], seconds: float, repeat: int) -> dict[str, Any]:
     """The table; returns the figures for the JSON line."""
     figures: dict[str, Any] = {}
+    modes = [m for m in (*MODES, BASELINE_MODE) if any(r['mode'] == m for r in runs)]
     print(f'bench_cpu: CPU of each process over the streaming window, 6 joints at 500 Hz, '
           f'{seconds:g} s trajectory; % of one core, median [min-max] of {repeat} runs per '
           f'mode (alternating); python {platform.python_version()}, {os.cpu_count()} CPUs, '
           f'load {os.getloadavg()[0]:.2f}\n')
+    base = BASELINE_MODE in modes
     head = (f"{'node':<15} {'FF_EXECUTOR=single':>20} {'default':>20} {'default/single':>15}"
-            f"  {'target':>8}  result   executor (default)")
+            + (f" {'callbacks':>20} {'default/callbacks':>18}" if base else '')
+            + f"  {'target':>8}  result   executor (default)")
     print(head)
     print('-' * len(head))
     for node in NODES:
-        per = {m: summary([r['cpu_pct'][node] for r in runs if r['mode'] == m]) for m in MODES}
+        per = {m: summary([r['cpu_pct'][node] for r in runs if r['mode'] == m]) for m in modes}
         used = sorted({r['executor'][node] for r in runs if r['mode'] == 'default'})
         target = TARGETS[node]
         met = per['default']['median'] <= target
         cells = [f"{s['median']:6.2f} [{s['min']:.2f}-{s['max']:.2f}]" for s in per.values()]
         ratio = per['default']['median'] / per['single']['median']
-        print(f'{node:<15} {cells[0]:>20} {cells[1]:>20} {ratio:>15.2f}  <= {target:g} %  '
-              f"{'met   ' if met else 'MISSED'}   {'; '.join(used)}")
+        extra = ''
+        if base:
+            ratio_base = per['default']['median'] / per[BASELINE_MODE]['median']
+            extra = f' {cells[2]:>20} {ratio_base:>18.2f}'
+            figures.setdefault('ratio_callbacks', {})[node] = ratio_base
+        print(f'{node:<15} {cells[0]:>20} {cells[1]:>20} {ratio:>15.2f}{extra}  <= {target:g} % '
+              f" {'met   ' if met else 'MISSED'}   {'; '.join(used)}")
         figures[node] = {**per, 'ratio': ratio, 'target_pct': target, 'met': met,
                          'executor_default': used}
     print('\nwhere: median % of one core in the main thread (the executor: subscriptions, '
           'timers), the busiest other thread and all the others (DDS, the deadline thread)')
     for node in NODES:
         cells = []
-        for m in MODES:
+        for m in modes:
             parts = [statistics.median(r['threads_pct'][node][k] for r in runs
                                        if r['mode'] == m) for k in ('main', 'busiest_other',
                                                                     'rest')]
             cells.append(f'{m}: main {parts[0]:5.2f}, busiest other {parts[1]:5.2f}, rest '
                          f'{parts[2]:5.2f}')
         print(f"  {node:<15} {'   '.join(cells)}")
-    late = {m: [r['late'] for r in runs if r['mode'] == m] for m in MODES}
+    late = {m: [r['late'] for r in runs if r['mode'] == m] for m in modes}
     print(f"\nlate samples (> T/2) of {runs[0]['total']} per run: "
           + '; '.join(f'{m} {v}' for m, v in late.items()))
     return figures
@@ -483,6 +528,9 @@ def main() -> int:
                         help='one more default run, each node under cProfile per thread')
     parser.add_argument('--perf', action='store_true',
                         help='one more default run under perf record, by shared object')
+    parser.add_argument('--baseline-commit', default=BASELINE_COMMIT,
+                        help='the compensator node.py of this commit is the callbacks mode '
+                             "('' to skip that mode)")
     parser.add_argument('--child-profile', nargs=2, metavar=('OUT', 'MODULE'),
                         help=argparse.SUPPRESS)
     argv = sys.argv[1:]
@@ -496,11 +544,13 @@ def main() -> int:
     work = Path(tempfile.mkdtemp(prefix='bench_cpu_'))
     runs = []
     retries = 0
+    overlay = baseline_overlay(args.baseline_commit, work) if args.baseline_commit else None
+    modes = (*MODES, BASELINE_MODE) if overlay is not None else MODES
     for i in range(args.repeat):
-        for mode in MODES:
+        for mode in modes:
             for attempt in range(3):
                 try:
-                    runs.append(run_once(mode, taught, work))
+                    runs.append(run_once(mode, taught, work, overlay=overlay))
                     break
                 except RunFailed as exc:
                     if attempt == 2:
@@ -522,6 +572,7 @@ def main() -> int:
             print_perf(profile)
     print(json.dumps({'bench': 'cpu', 'seconds': args.seconds, 'repeat': args.repeat,
                       'retries': retries,
+                      'baseline_commit': args.baseline_commit if overlay is not None else None,
                       'samples': taught.n_samples, 'work': str(work), 'figures': figures,
                       'runs': runs}))
     for run in runs:                  # the bags are large; the logs stay
