@@ -197,6 +197,35 @@ def test_a_blocked_joint_aborts_with_path_tolerance_violated(graph):
     assert 'path_tolerance 0.01 rad' in got.result.error_string
 
 
+@pytest.mark.parametrize('second', ['a valid goal', 'an invalid goal'])
+def test_a_goal_refused_while_one_streams_leaves_the_first_alone(graph, second):
+    """A second goal while the first streams is refused (INVALID_GOAL, busy; or its own
+    code when it is invalid); the first one streams to its end and SUCCEEDS, and the
+    selection status still describes it (a JTC would preempt; this node refuses,
+    docs/pipeline.md)."""
+    from action_msgs.msg import GoalStatus
+
+    cell = _cell(graph)
+    first = _accepted(cell, sparse_goal())
+    future = first.get_result_async()
+    wait_for(lambda: len(cell.commands) > 50, what='the first stream under way')
+    prep = cell.comp.prepared
+    goal = sparse_goal(seed=4)
+    if second == 'an invalid goal':
+        goal.trajectory.joint_names[0] = 'elbow'
+    got = _send(cell, goal)
+    assert got.status == GoalStatus.STATUS_ABORTED
+    if second == 'a valid goal':
+        assert got.result.error_code == Result.INVALID_GOAL
+        assert 'a trajectory is being prepared or streamed' in got.result.error_string
+    assert cell.comp.prepared is prep                     # the running one is kept
+    assert cell.comp._selection_status[0] != b'\x02'      # not the refusal's ERROR
+    wait_for(future.done, timeout=20, what='the first goal result')
+    assert future.result().status == GoalStatus.STATUS_SUCCEEDED, \
+        future.result().result.error_string
+    assert len(cell.commands) == prep.commands.shape[0]
+
+
 def test_goal_tolerance_missed_after_goal_time(graph):
     cell = _cell(graph)
     goal = sparse_goal()

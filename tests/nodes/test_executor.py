@@ -300,3 +300,19 @@ def test_polled_subscription_gives_messages_in_order_with_receive_times(graph):
     sub.destroy()
     pub.publish(JointState(name=['a'], position=[5.0]))
     assert sub.drain(lambda m, t: got.append((m.position[0], t))) == 0
+
+
+def test_log_at_takes_a_level_chosen_at_run_time(graph):
+    """rclpy keys a log call by its call site and refuses a site whose severity changes
+    (the canary: a goal logged 'aborted' then 'succeeded' from one line ended the
+    compensator's spin); ff_common.ros.log_at gives each level a site of its own."""
+    logger = graph.node('log_levels').get_logger()
+
+    def naive(level: str) -> None:
+        (logger.info if level == 'info' else logger.error)(f'naive {level}')
+
+    naive('error')
+    with pytest.raises(ValueError, match='severity cannot be changed'):
+        naive('info')
+    for level in ('error', 'info', 'warn', 'info', 'error'):
+        ros.log_at(logger, level, f'log_at {level}')

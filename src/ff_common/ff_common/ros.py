@@ -41,7 +41,7 @@ from rclpy.type_support import check_is_valid_msg_type
 __all__ = ['declare_config', 'read_config_values', 'changed_values', 'spin_node',
            'stamp_from_ns', 'ns_from_stamp', 'diagnostic_array', 'ExecutorCalls',
            'EXECUTORS', 'EXECUTOR_ENV', 'requested_executor', 'events_unsupported',
-           'untracked_subscription', 'PolledSubscription']
+           'untracked_subscription', 'PolledSubscription', 'log_at']
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
@@ -124,6 +124,24 @@ def stamp_from_ns(ns: int) -> Time:
 def ns_from_stamp(stamp: Any) -> int:
     """Integer nanoseconds of a builtin_interfaces/Time."""
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def log_at(logger: Any, level: str, message: str) -> None:
+    """Log ``message`` at ``level`` ('info', 'warn' or 'error', chosen at run time).
+
+    rclpy keys each log call by its call site and raises ValueError ('Logger
+    severity cannot be changed between calls') when one site logs at another
+    severity than before: ``log = logger.info if ok else logger.warn; log(m)``
+    works the first time and raises the first time the other level comes (in an
+    executor callback, that ends the spin). Here each level has a call site of
+    its own.
+    """
+    if level == 'error':
+        logger.error(message)
+    elif level == 'warn':
+        logger.warn(message)
+    else:
+        logger.info(message)
 
 
 def diagnostic_array(node: Node, level: bytes, topic: str, message: str,

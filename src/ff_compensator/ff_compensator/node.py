@@ -77,7 +77,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ff_common.deadline import DeadlineStreamer, StreamStats
 from ff_common.cdr import encode_joint_trajectory
 from ff_common.ros import (ExecutorCalls, changed_values, declare_config, diagnostic_array,
-                           PolledSubscription, read_config_values, spin_node)
+                           PolledSubscription, log_at, read_config_values, spin_node)
 from ff_common.taught import TrajectoryError
 from numpy.typing import NDArray
 from rcl_interfaces.msg import SetParametersResult
@@ -303,6 +303,13 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """End a running stream with a controlled stop, then refuse trajectories."""
         self.active = False
+        if self._waiting_timer is not None:     # prepared, waiting for subscribers
+            self.destroy_timer(self._waiting_timer)
+            self._waiting_timer = None
+            run = self._run
+            if run is not None and run.request.goal is not None:
+                self._finish_goal(run.request.goal, ABORTED, INVALID_GOAL,
+                                  'deactivated before the first sample')
         self.end_stream('deactivated', wait=True)
         return super().on_deactivate(state)
 
@@ -356,15 +363,26 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self._watch_peer()
 
     def _reject(self, what: str, request: Request | None = None, code: int = INVALID_GOAL, *,
-                source: str = 'taught_data', goal: GoalRun | None = None) -> None:
+                source: str = 'taught_data', goal: GoalRun | None = None,
+                keep_current: bool = False) -> None:
+        """Refuse a trajectory: log it, and finish its goal with ``code``.
+
+        Unless ``keep_current``, the prepared trajectory is cleared too (a later
+        ``~/start`` must not stream an older one) and the selection status shows the
+        ERROR until a trajectory is accepted. With ``keep_current`` (a trajectory
+        refused while another is prepared, streamed or awaits its goal check) the
+        current one is left alone: its run, its goal and its status.
+        """
         if request is not None:
             source, goal = request.source, request.goal
-        with self._lock:
-            self.prepared = None        # a later ~/start must not stream an older trajectory
-            self._run = None
-            self._selection_status = (DiagnosticStatus.ERROR, f'{source} rejected: {what}', [])
+        if not keep_current:
+            with self._lock:
+                self.prepared = None
+                self._run = None
+                self._selection_status = (DiagnosticStatus.ERROR,
+                                          f'{source} rejected: {what}', [])
+            self._publish_status(*self._selection_status)
         self.get_logger().error(f'{source} rejected, nothing streamed: {what}')
-        self._publish_status(*self._selection_status)
         if goal is not None:
             self._finish_goal(goal, ABORTED, code, what)
 
@@ -388,18 +406,19 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         try:
             request = cdr_request(source, data)
         except TrajectoryError as exc:
-            self._reject(str(exc), source=source)
+            self._reject(str(exc), source=source, keep_current=self.busy())
             return
         self._submit(request, f'{len(data)} bytes')
 
     def _submit(self, request: Request, what: str) -> None:
         """Prepare ``request`` on the worker thread, unless inactive or busy."""
         if not self.active:
-            self._reject('the node is not active (lifecycle); activate it first', request)
+            self._reject('the node is not active (lifecycle); activate it first', request,
+                         keep_current=self.busy())
             return
         if self.busy():
             self._reject('a trajectory is being prepared or streamed; cancel it or call '
-                         '~/stop first', request)
+                         '~/stop first', request, keep_current=True)
             return
         self.get_logger().info(f'{request.source} received ({what}): preparing')
         self._publish_status(DiagnosticStatus.OK, 'preparing',
@@ -446,10 +465,10 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                                    f'exceeds w_max = {cfg.w_max} rad/s on some joint')
         if taught.resampled:
             method = getattr(taught, 'interpolation', 'linear')
-            level = self.get_logger().warn if method == 'linear' else self.get_logger().info
-            level(f'{request.source} was not on the {cfg.period} s grid: {method} resampling'
-                  + (' (positions only: send velocities and accelerations for a quintic)'
-                     if method == 'linear' else ''))
+            log_at(self.get_logger(), 'warn' if method == 'linear' else 'info',
+                   f'{request.source} was not on the {cfg.period} s grid: {method} resampling'
+                   + (' (positions only: send velocities and accelerations for a quintic)'
+                      if method == 'linear' else ''))
         self._publish_status(*self._selection_status)
         return run
 
@@ -534,7 +553,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         try:
             request = goal_request(handle.request, goal)
         except GoalError as exc:
-            self._reject(str(exc), code=exc.code, source='follow_joint_trajectory', goal=goal)
+            self._reject(str(exc), code=exc.code, source='follow_joint_trajectory', goal=goal,
+                         keep_current=self.busy())
         else:
             self._submit(request, f'{len(handle.request.trajectory.points)} points')
         status, result = await goal.future
@@ -545,9 +565,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
     def _finish_goal(self, goal: GoalRun, status: str, code: int, text: str) -> None:
         if goal.finish(status, code, text):
             self.goals_finished[status] = self.goals_finished.get(status, 0) + 1
-            log = {SUCCEEDED: self.get_logger().info, CANCELED: self.get_logger().warn
-                   }.get(status, self.get_logger().error)
-            log(f'goal {status} ({CODE_NAMES.get(code, code)})' + (f': {text}' if text else ''))
+            log_at(self.get_logger(), {SUCCEEDED: 'info', CANCELED: 'warn'}.get(status, 'error'),
+                   f'goal {status} ({CODE_NAMES.get(code, code)})' + (f': {text}' if text else ''))
 
     def _goal_feedback(self, run: Run, n: int, names: list[str]) -> None:
         goal = run.request.goal
@@ -645,6 +664,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
 
     def _launch(self, prep: Prepared) -> tuple[bool, str]:
         """Check the start state once more, then start the deadline thread."""
+        if not self.active:
+            return False, 'the node is not active (lifecycle); activate it first'
         cfg = prep.config
         names = list(prep.taught.joint_names)
         self._read_feedback()

@@ -179,8 +179,8 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectoryPoint
 
 from ff_common.deadline import DeadlineStreamer
-from ff_common.ros import (changed_values, declare_config, diagnostic_array, ns_from_stamp,
-                           read_config_values, spin_node, stamp_from_ns)
+from ff_common.ros import (changed_values, declare_config, diagnostic_array, log_at,
+                           ns_from_stamp, read_config_values, spin_node, stamp_from_ns)
 from ff_common.taught import TrajectoryError, from_joint_trajectory
 
 from .config import MODEL_FIELDS, ServoConfig, ServoConfigError, drive_mode, plant, validate
@@ -796,8 +796,8 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
                 self._run = None                 # the drive holds the last command
         {'succeeded': goal_handle.succeed, 'aborted': goal_handle.abort,
          'canceled': goal_handle.canceled}[state]()
-        log = self.get_logger().info if state == 'succeeded' else self.get_logger().warn
-        log(f'trajectory goal {state}: {outcome.text}')
+        log_at(self.get_logger(), 'info' if state == 'succeeded' else 'warn',
+               f'trajectory goal {state}: {outcome.text}')
         return _Result(error_code=code, error_string=outcome.text)
 
     # -- services and diagnostics ---------------------------------------------------
