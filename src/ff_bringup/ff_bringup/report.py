@@ -57,8 +57,8 @@ from ff_common.taught import TaughtData, max_differential_input
 
 from .bag import BagError
 from .cli import command_line, strip_ros_args
-from .run_data import (RunData, RunMetrics, _on_grid, deceleration_window, evaluate,
-                       forward_kinematics, load_run)
+from .run_data import (RunData, RunMetrics, deceleration_window, evaluate,
+                       forward_kinematics, load_run, on_grid)
 
 __all__ = ['FIG8_NAME', 'FIG9_NAME', 'FIG_ERROR_NAME', 'TEXT_NAME', 'JSON_NAME',
            'recorded_config', 'run_pole', 'run_selection', 'report_numbers', 'format_text',
@@ -912,7 +912,7 @@ def _grid_commands(run: RunData) -> NDArray[np.float64]:
     sample n (M: the approach), so a stream re-timed after a stall (its stamps moved on)
     stays sample for sample, and the commands of a controlled stop are left out.
     """
-    return _on_grid(run, run.commands, 'position')
+    return on_grid(run, run.commands, 'position')
 
 
 # ---------------------------------------------------------------------------

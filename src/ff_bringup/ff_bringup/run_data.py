@@ -24,7 +24,7 @@ from ff_common.taught import TrajectoryError, from_joint_trajectory
 
 from .bag import ACCEPTED_TOPIC, CUSTOM_KEYS, TYPESTORE, BagError
 
-__all__ = ['RunData', 'RunMetrics', 'load_run', 'evaluate', 'forward_kinematics',
+__all__ = ['RunData', 'RunMetrics', 'load_run', 'evaluate', 'on_grid', 'forward_kinematics',
            'deceleration_window', 'answers', 'stream_status', 'DIAGNOSTICS_TOPIC']
 
 DIAGNOSTICS_TOPIC = '/diagnostics'
@@ -318,11 +318,26 @@ def _command_index(run: RunData, stamps: NDArray[np.int64]) -> NDArray[np.int64]
     return index
 
 
-def _on_grid(run: RunData, stream: Stream, column: str) -> NDArray[np.float64]:
+def on_grid(run: RunData, stream: Stream, column: str) -> NDArray[np.float64]:
     """Stream values on the taught grid (taught sample n: command M + n; NaN where missing).
 
     M is the approach streamed before r[0]; commands of a controlled stop (from
     ``run.stop_from`` on) answer no taught sample.
+
+    Parameters
+    ----------
+    run : RunData
+        The run whose taught grid (N samples, period T in s) the values go on.
+    stream : Stream
+        One of ``run.commands``, ``run.states`` or ``run.inputs``.
+    column : {'position', 'velocity'}
+        The stream's column: positions in rad, velocities in rad/s.
+
+    Returns
+    -------
+    ndarray (N, J)
+        The column's values in rad or rad/s, row n for taught sample n; NaN
+        where no message answers that sample.
     """
     n = run.taught.shape[0]
     out = np.full((n, len(run.joint_names)), np.nan)
@@ -348,8 +363,8 @@ def evaluate(run: RunData, *, window: tuple[float, float] | None = None) -> RunM
         deceleration).
     """
     n = run.taught.shape[0]
-    y = _on_grid(run, run.states, 'position')
-    w = _on_grid(run, run.inputs, 'velocity')
+    y = on_grid(run, run.states, 'position')
+    w = on_grid(run, run.inputs, 'velocity')
     complete = (run.commands.count >= n + run.approach_samples and run.stop_from is None
                 and not np.isnan(y).any() and not np.isnan(w).any())
     w_max = float(run.parameter('servo_sim', 'w_max',
