@@ -96,6 +96,17 @@ def test_invalid_parameters_rejected_with_reason(graph, name, value, reason):
     assert comp.cfg == before
 
 
+def test_contour_objective_is_refused_by_the_node_naming_why(graph):
+    """objective: contour_rms needs the arm's kinematics: the node refuses it at once
+    rather than every trajectory later (selection: optimal takes joint_rms)."""
+    comp = graph.add(CompensatorNode(context=graph.context))
+    assert comp.set_parameters([Parameter('selection', value='optimal')])[0].successful
+    result = comp.set_parameters([Parameter('objective', value='contour_rms')])[0]
+    assert not result.successful
+    assert "objective 'contour_rms' needs the arm's forward kinematics" in result.reason
+    assert comp.cfg.objective == 'joint_rms'
+
+
 def test_valid_parameter_change_applies_to_next_trajectory(graph):
     comp = graph.add(CompensatorNode(context=graph.context))
     assert comp.set_parameters([Parameter('w_max', value=0.5)])[0].successful

@@ -208,7 +208,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
     def __init__(self, node_name: str = 'ff_compensator', **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         declare_config(self, _DEFAULTS, _PARAMS)
-        self.cfg = validate(CompensatorConfig(**read_config_values(self, _DEFAULTS, _PARAMS)))
+        self.cfg = _validate(CompensatorConfig(**read_config_values(self, _DEFAULTS, _PARAMS)))
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._lock = threading.Lock()
@@ -283,7 +283,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Read and check the parameters; make the feedback tracker."""
         try:
-            self.cfg = validate(CompensatorConfig(**read_config_values(self, _DEFAULTS,
+            self.cfg = _validate(CompensatorConfig(**read_config_values(self, _DEFAULTS,
                                                                        _PARAMS)))
         except (ConfigError, TypeError) as exc:
             self.get_logger().error(f'configure failed: {exc}')
@@ -331,7 +331,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         if not changes:
             return SetParametersResult(successful=True)
         try:
-            candidate = validate(replace(self.cfg, **changes))
+            candidate = _validate(replace(self.cfg, **changes))
         except (ConfigError, TypeError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         self.cfg = candidate
@@ -1074,6 +1074,17 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             self.streamer.join(1.0)
         self.joint_states.destroy()
         super().destroy_node()
+
+
+def _validate(cfg: CompensatorConfig) -> CompensatorConfig:
+    """:func:`config.validate`, and what only the node cannot do: the contouring
+    objective needs the arm's forward kinematics, which only the offline tools have."""
+    cfg = validate(cfg)
+    if cfg.selection == 'optimal' and cfg.objective == 'contour_rms':
+        message = ("objective 'contour_rms' needs the arm's forward kinematics, which the "
+                   "node does not have (offline only: report, table1); use 'joint_rms'")
+        raise ConfigError(message)
+    return cfg
 
 
 def _selection_status(prep: Prepared) -> tuple[bytes, str, list[tuple[str, str]]]:
