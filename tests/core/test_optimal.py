@@ -1,6 +1,7 @@
 """selection: optimal (issue 11): the pole of least simulated tracking error under the
 simulated peak bound, against a dense brute force of the same simulation, and the robust
-(worst-corner) variant against the corner plants simulated independently."""
+(worst-corner) variant against the corner plants simulated independently and against a
+7 x 7 grid of plant gains over the whole uncertainty box."""
 
 from __future__ import annotations
 
@@ -93,6 +94,28 @@ def test_robust_worst_case_is_the_worst_corner_plant(disc):
     assert sel.worst_peak_plant == max(peaks, key=peaks.get)
     nominal = select_pole_optimal(r, W_M, KV, KP, T, discretization=disc)
     assert sel.error >= nominal.error
+
+
+@pytest.mark.parametrize('disc', ['zoh', 'tustin'])
+def test_robust_worst_case_holds_over_the_whole_gain_box(disc):
+    """The robust selection evaluates only the nominal plant and the four corners of
+    [1 - d, 1 + d]^2; on a 7 x 7 grid over the box (its edges and interior, d = 20 %) no
+    plant has a larger error or peak at the selected pole than the reported worst case.
+    Measured: the grid's worst error and worst peak are those of two corners (Kv -20 %,
+    Kp -20 % and Kv -20 %, Kp +20 %), equal to the reported ones to 2e-13 relative."""
+    r = _reference()
+    delta = 0.2
+    sel = select_pole_optimal(r, W_M, KV, KP, T, discretization=disc,
+                              gain_uncertainty=delta)
+    factors = np.linspace(1 - delta, 1 + delta, 7)
+    worst_error, worst_peak = 0.0, 0.0
+    for fv in factors:
+        for fp in factors:
+            err, peak = _measure(r, sel.mu, disc, kv=fv * KV, kp=fp * KP)
+            worst_error, worst_peak = max(worst_error, err), max(worst_peak, float(np.max(peak)))
+    assert worst_peak <= W_M          # so the unsaturated simulation is the real loop
+    assert worst_error <= sel.error * (1 + 1e-9)
+    assert worst_peak <= float(np.max(sel.peak)) * (1 + 1e-9)
 
 
 @pytest.mark.parametrize('kwargs, match', [

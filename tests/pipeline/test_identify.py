@@ -7,6 +7,14 @@ model's to rounding: every estimate is within a relative 1e-9 of the truth
 saturating run zoh_mu-1500 (389 samples at w_m) too (1e-15; 8e-12 from
 positions only, the output error simulated with saturation), its saturated
 samples excluded from the Kp fit. No ROS graph: the CLI reads the bag with rosbags.
+
+The mismatched-plant reference runs bags/reference/*_plant (table1.MISMATCHED_PLANT:
+the servo simulator's plant at Kv 180, Kp 30 with its position feedback quantized to
+17 bits, 2 pi/2^17 rad, inside the loop) are held to the bound docs/models.md states for
+17-bit quantization, 1.5 %. Measured on the 13 bags: with w and y' within 2e-15 (the
+drive computes w = Kp (u - q(y)) from the q(y) it publishes, so that fit is exact, as
+docs/models.md says), from positions only at most 0.15 % (Kv of zoh_robust_plant);
+the test fits from positions only on two of them (10 s each).
 """
 
 from __future__ import annotations
@@ -14,10 +22,13 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+
 import numpy as np
 import pytest
 import yaml
 
+from ff_bringup.bag import TYPESTORE
 from ff_bringup.identify import main, recorded_signals
 from ff_bringup.pipeline import executable
 from ff_bringup.run_data import load_run
@@ -28,6 +39,9 @@ BAG = ROOT / 'bags' / 'reference' / 'zoh_mu_m'
 SATURATED = ROOT / 'bags' / 'reference' / 'zoh_mu-1500'
 KV, KP = 150.0, 37.5
 RTOL = 1e-9
+PLANT_BAGS = sorted((ROOT / 'bags' / 'reference').glob('*_plant'))
+PLANT_KV, PLANT_KP = 180.0, 30.0   # table1.MISMATCHED_PLANT: Kv +20 %, Kp -20 %
+QUANTIZED_RTOL = 0.015             # docs/models.md: 17-bit quantized y, asserted 1.5 %
 
 
 def _rows(out: str) -> dict[str, list[str]]:
@@ -81,6 +95,105 @@ def test_estimates_within_tolerance(bag, positions_only):
         saturated = np.count_nonzero(np.abs(sig.control_input) >= 0.7 * (1 - 1e-9), axis=0)
         assert saturated.sum() > 0
         assert np.all(est.samples <= sig.commands.shape[0] - saturated)
+
+
+def test_plant_bags_are_the_mismatched_plant():
+    """The bags the next test reads were recorded with table1.MISMATCHED_PLANT."""
+    from ff_bringup.table1 import MISMATCHED_PLANT, PLANT_SUFFIX, ROWS
+
+    assert [b.name for b in PLANT_BAGS] == sorted(row.name + PLANT_SUFFIX for row in ROWS)
+    for bag in PLANT_BAGS:
+        run = load_run(bag)
+        for key, value in MISMATCHED_PLANT.items():
+            assert run.parameter('servo_sim', key) == pytest.approx(value, rel=1e-12), key
+        assert MISMATCHED_PLANT['plant_kv'] == pytest.approx([PLANT_KV], rel=1e-12)
+        assert MISMATCHED_PLANT['plant_kp'] == pytest.approx([PLANT_KP], rel=1e-12)
+        assert run.parameter('ff_compensator', 'kv') == KV   # the compensator's model
+
+
+#: From positions only (output error: 4-11 s per bag) on two bags: the paper's pole and the
+#: robust one, whose Kv estimate was the worst of the 13 (0.15 %).
+POSITIONS_ONLY = ('zoh_mu_m_plant', 'zoh_robust_plant')
+
+
+@pytest.mark.parametrize(('bag', 'positions_only'), [
+    *[(b, False) for b in PLANT_BAGS],
+    *[(b, True) for b in PLANT_BAGS if b.name in POSITIONS_ONLY]],
+    ids=lambda v: v.name if isinstance(v, Path) else ('positions' if v else 'w'))
+def test_estimates_on_the_mismatched_plant(bag, positions_only):
+    """17-bit feedback quantization inside the loop: within the stated 1.5 %; with w and
+    y' recorded the fit is exact (w = Kp (u - q(y)) with the recorded q(y))."""
+    run = load_run(bag)
+    sig = recorded_signals(run, range(3), positions_only=positions_only)
+    est = identify_gains(sig.commands, sig.positions, run.period,
+                         control_input=sig.control_input, velocities=sig.velocities,
+                         w_max=run.parameter('servo_sim', 'w_max'))
+    assert est.method == ('arx+output-error' if positions_only else 'control-input+velocity')
+    assert np.max(np.abs(est.kv / PLANT_KV - 1)) < QUANTIZED_RTOL
+    assert np.max(np.abs(est.kp / PLANT_KP - 1)) < QUANTIZED_RTOL
+    if not positions_only:
+        assert np.max(np.abs(est.kv / PLANT_KV - 1)) < RTOL
+        assert np.max(np.abs(est.kp / PLANT_KP - 1)) < RTOL
+    assert np.all(est.kv_ci[:, 0] <= est.kv) and np.all(est.kv <= est.kv_ci[:, 1])
+
+
+def _frozen_bag(src: Path, dst: Path, frozen: list[int]) -> Path:
+    """``src`` rewritten with the joints ``frozen`` never moving: r, the commands and the
+    drive's position held at their first value, y' and w zero (a run without motion)."""
+    custom = yaml.safe_load((src / 'metadata.yaml').read_text())[
+        'rosbag2_bagfile_information'].get('custom_data') or {}
+    hold = np.asarray(load_run(src).taught[0], dtype=float)
+
+    def freeze(values):
+        out = np.array(values, dtype=float)
+        if out.size:
+            out[frozen] = hold[frozen]
+        return out
+
+    def stop(values):
+        out = np.array(values, dtype=float)
+        if out.size:
+            out[frozen] = 0.0
+        return out
+
+    with Reader(src) as reader, Writer(dst, version=9, storage_plugin=StoragePlugin.MCAP) as out:
+        conns = {conn.id: out.add_connection(conn.topic, conn.msgtype, typestore=TYPESTORE,
+                                             offered_qos_profiles=conn.ext.offered_qos_profiles)
+                 for conn in reader.connections}
+        for conn, stamp, raw in reader.messages():
+            if conn.topic in ('/modified_taught_data', '/joint_states', '/control_input'):
+                msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
+                msg.position, msg.velocity = freeze(msg.position), stop(msg.velocity)
+                raw = TYPESTORE.serialize_cdr(msg, conn.msgtype)
+            elif conn.topic == '/taught_data':
+                msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
+                for point in msg.points:
+                    point.positions = freeze(point.positions)
+                    point.velocities, point.accelerations = (stop(point.velocities),
+                                                             stop(point.accelerations))
+                raw = TYPESTORE.serialize_cdr(msg, conn.msgtype)
+            out.write(conns[conn.id], stamp, raw)
+        for key, value in custom.items():
+            out.set_custom_data(key, value)
+    return dst
+
+
+@pytest.mark.parametrize(('frozen', 'named'), [([0, 1, 2], 'joint1'), ([1], 'joint2')])
+def test_run_without_motion_exits_2_naming_the_joint(frozen, named, tmp_path, capsys):
+    """A bag whose commands never move (all joints, or joint2 alone) gets one error line
+    that names the joint, and exit code 2; no table, no parameters file."""
+    bag = _frozen_bag(BAG, tmp_path / 'still', frozen)
+    run = load_run(bag)
+    moving = [j for j in range(3) if j not in frozen]
+    assert np.all(np.ptp(run.commands.position[:, frozen], axis=0) == 0.0)
+    assert np.all(np.ptp(run.commands.position[:, moving], axis=0) > 0.0)
+    params = tmp_path / 'gains.yaml'
+    assert main([str(bag), '--write-params', str(params)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == '' and not params.exists()
+    assert captured.err.count('\n') == 1 and captured.err.startswith('error: ')
+    assert f'joint {named}: the commands are constant' in captured.err
+    assert 'no excitation' in captured.err
 
 
 def test_joint_selection(capsys):

@@ -200,7 +200,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     print(format_table(args.bag, names, est, period))
     if args.write_params is not None:
-        print(f'wrote {args.write_params} (kv, kp: means over the joints)')
+        print(f'wrote {args.write_params} (joint_names and one kv, one kp per joint)')
     return 0
 
 
