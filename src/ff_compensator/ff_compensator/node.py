@@ -441,7 +441,6 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                 default_goal_time=cfg.goal_time, path=request.path_tolerance,
                 goal=request.goal_tolerance, goal_time=request.goal_time)
             self._await_feedback(names, cfg.feedback_wait)
-            self._read_feedback()
             start = self.feedback.positions(names, time.monotonic())
             prep = prepare(taught, cfg, start=start)
             duration = (prep.commands.shape[0] - 1) * cfg.period
@@ -473,8 +472,10 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         return run
 
     def _await_feedback(self, names: tuple[str, ...], seconds: float) -> None:
-        """On the worker: give joints never heard ``seconds`` to be heard (start-up races)."""
+        """On the worker: read the feedback, and give joints never heard ``seconds`` to
+        be heard (start-up races)."""
         end = time.monotonic() + seconds
+        self._read_feedback()
         if self.feedback.unknown(list(names)):
             self.get_logger().info(f'waiting up to {seconds:g} s for joint_states of '
                                    f'{self.feedback.unknown(list(names))}')
