@@ -409,10 +409,14 @@ def cell_rows(rec: dict[str, Any]) -> list[Row]:
     unreached = []
     for r in trajectory:
         n, done = num(r.get('samples')), num(r.get('progress'))
-        unreached.append(None if n is None or done is None else n - 1 - done)
+        # progress counts the settling tail too: past N - 1, every taught sample ran
+        unreached.append(None if n is None or done is None else max(0.0, n - 1 - done))
     m, b = spread(unreached), spread(r.get('lost') for r in stream)
+    aborted = sum(1 for r in stream if r.get('result') == 'ABORTED')
     rows.append(Row('cell', 'cell, loaded: samples not executed, output trajectory', m,
-                    'output stream: lost (published - applied)', b, over(m, b)))
+                    'output stream: lost (published - applied)', b, over(m, b),
+                    note=f'stream aborted by its watchdog in {aborted} of {len(stream)}'
+                    if aborted else ''))
     return rows
 
 
