@@ -58,7 +58,11 @@ def _start(launch, probe):
     r = ramp_trajectory(2000)
     _, comp = start_cell(launch, probe, r[0])
     probe.taught.publish(trajectory_msg(r))
-    wait_for(lambda: len(probe.commands) >= 800, timeout=30, what='the stream under way')
+    try:
+        wait_for(lambda: len(probe.commands) >= 800, timeout=30, what='the stream under way')
+    except pytest.fail.Exception:
+        pytest.fail(f'the stream did not get under way ({len(probe.commands)} commands):\n'
+                    f'{comp.output()[-3000:]}')
     return comp, nominal_commands(r)
 
 
