@@ -256,23 +256,6 @@ def test_bad_input_rejected_with_its_reason(graph, kind):
     _assert_nothing_streamed(cell)
 
 
-def test_stale_feedback_that_resumes_within_feedback_timeout_is_accepted(graph):
-    """The worker has just decoded the trajectory (0.5 s for 10^6 points, the middleware
-    busy receiving it): stale feedback gets feedback_timeout to show a fresh message
-    before it is judged; the trajectory then starts from that fresh state (the
-    'stale feedback' case above: feedback that stays stale is refused)."""
-    cell = _setup(graph, feedback_timeout=0.5)
-    comp = cell.comp
-    cell.robot.silence()
-    wait_for(lambda: comp.feedback.age(list(NAMES), time.monotonic()) > 0.7,
-             what='stale joint_states')
-    cell.pub.publish(_good())
-    cell.robot.timer.reset()                  # the robot is heard again 10 ms later
-    values = cell.wait_stream_end()
-    assert values['state'] == 'complete', values
-    assert not [d for d in cell.statuses('selection') if d.level == DiagnosticStatus.ERROR]
-
-
 # -- 2. a rejection clears the prepared trajectory ------------------------------------
 
 def test_rejection_clears_prepared_trajectory(graph):

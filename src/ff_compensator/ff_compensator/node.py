@@ -472,25 +472,15 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         return run
 
     def _await_feedback(self, names: tuple[str, ...], seconds: float) -> None:
-        """On the worker, before the feedback is judged: read it; give joints never heard
-        ``seconds`` to be heard (start-up races); and give stale feedback
-        ``feedback_timeout`` to show a fresh message. The worker has just decoded or
-        prepared a trajectory (0.5 s for 10^6 points, with the middleware busy receiving
-        it): its own work must not count against the robot. Nothing is commanded while
-        it waits, and feedback still stale after it is refused as before."""
-        joints = list(names)
+        """On the worker: read the feedback, and give joints never heard ``seconds`` to
+        be heard (start-up races)."""
         end = time.monotonic() + seconds
         self._read_feedback()
-        if self.feedback.unknown(joints):
+        if self.feedback.unknown(list(names)):
             self.get_logger().info(f'waiting up to {seconds:g} s for joint_states of '
-                                   f'{self.feedback.unknown(joints)}')
-        while self.feedback.unknown(joints) and time.monotonic() < end:
+                                   f'{self.feedback.unknown(list(names))}')
+        while self.feedback.unknown(list(names)) and time.monotonic() < end:
             time.sleep(0.01)
-            self._read_feedback()
-        fresh_by = time.monotonic() + self.feedback.timeout
-        while (not self.feedback.unknown(joints) and time.monotonic() < fresh_by
-               and self.feedback.age(joints, time.monotonic()) > self.feedback.timeout):
-            time.sleep(0.005)
             self._read_feedback()
 
     def _prepare_and_start(self, request: Request, cfg: CompensatorConfig) -> None:
@@ -504,7 +494,6 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             self._finish_goal(goal, CANCELED, SUCCESSFUL, 'canceled before the start')
             return
         if cfg.start == 'on_taught_data' or goal is not None:
-            self._await_feedback(run.prep.taught.joint_names, 0.0)   # after preparing
             ok, message = self.start_stream()
             if not ok:
                 self.get_logger().error(f'not streaming: {message}')
