@@ -4,10 +4,11 @@ every due time, stamp and count below is exact, independent of the machine's loa
 
 from __future__ import annotations
 
+import sys
 import threading
 
 import pytest
-from ff_common.deadline import DeadlineStreamer, sleep_until
+from ff_common.deadline import DeadlineStreamer, fine_timer_slack, sleep_until
 
 T_NS = 2_000_000
 T = 2e-3
@@ -148,3 +149,41 @@ def test_sleep_until_honours_stop():
     stop = threading.Event()
     stop.set()
     assert sleep_until(10**30, stop) is False
+
+
+def test_sleep_until_a_stop_set_during_the_wait_ends_it():
+    """A stop set while sleep_until waits ends the wait within the 50 ms slice (and
+    the last 2 ms are never slept through after a stop)."""
+    import time
+
+    stop = threading.Event()
+    timer = threading.Timer(0.05, stop.set)
+    timer.start()
+    t0 = time.monotonic()
+    assert sleep_until(time.monotonic_ns() + 10 * 10**9, stop) is False
+    assert time.monotonic() - t0 < 5.0
+    timer.join()
+
+
+def _timer_slack_ns() -> int:
+    """The calling thread's timer slack, prctl(PR_GET_TIMERSLACK) (prctl(2))."""
+    import ctypes
+
+    return int(ctypes.CDLL(None).prctl(30, 0, 0, 0, 0))
+
+
+@pytest.mark.skipif(not sys.platform.startswith('linux'), reason='timer slack is Linux')
+def test_the_stream_thread_runs_with_a_fine_timer_slack():
+    """Linux's default 50 us timer slack would make every wake-up of the 2 ms loop up to
+    50 us late; the stream thread asks for 1 ns (fine_timer_slack), the caller's own
+    thread is left as it was."""
+    before = _timer_slack_ns()
+    seen: list[int] = []
+    done = threading.Event()
+    streamer = DeadlineStreamer(T, 2, lambda n, ns: seen.append(_timer_slack_ns()),
+                                on_done=lambda stats: done.set())
+    streamer.start()
+    assert done.wait(5.0)
+    assert seen == [1, 1]
+    assert _timer_slack_ns() == before
+    assert fine_timer_slack(before) is True and _timer_slack_ns() == before

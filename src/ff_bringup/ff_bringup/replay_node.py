@@ -36,7 +36,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosReliability
 
-from ff_common.deadline import sleep_until
+from ff_common.deadline import fine_timer_slack, sleep_until
 
 from .bag import message_class
 from .bag_reader import BagSelection, ReplayOptions, schedule_ns
@@ -230,6 +230,7 @@ class ReplayNode(Node):
         return first, last, True
 
     def _run(self) -> None:
+        fine_timer_slack()          # wake-ups on time, not up to 50 us late
         stats = self.stats
         try:
             if not self._wait_for_subscribers():

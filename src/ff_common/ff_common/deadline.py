@@ -24,11 +24,14 @@ The module is ROS-free; a node hands it a ``publish(n, due_ns)`` callable.
 The compensator streams its precomputed commands with it, and the servo
 simulator's wall-clock mode runs the drive's own 2 ms clock on it.
 :func:`sleep_until` is the one absolute-deadline sleep of the pipeline: the
-streamer and the bag replay both use it.
+streamer and the bag replay both use it, from threads that first ask Linux for
+a fine timer slack (:func:`fine_timer_slack`).
 """
 
 from __future__ import annotations
 
+import ctypes
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -37,13 +40,45 @@ from typing import Literal, get_args
 
 import numpy as np
 
-__all__ = ['StallPolicy', 'STALL_POLICIES', 'StreamStats', 'DeadlineStreamer', 'sleep_until']
+__all__ = ['StallPolicy', 'STALL_POLICIES', 'StreamStats', 'DeadlineStreamer', 'sleep_until',
+           'fine_timer_slack']
 
 StallPolicy = Literal['shift', 'catch_up', 'abort']
 STALL_POLICIES: tuple[StallPolicy, ...] = get_args(StallPolicy)
 
 #: Longest single wait [ns]: a stop request is honoured within this time.
 _SLICE_NS = 50_000_000
+#: The last stretch of a wait [ns] is a plain ``time.sleep``: it wakes up tens of
+#: microseconds sooner than ``Event.wait`` (no condition variable to re-acquire), and
+#: a stop request still ends the wait within this time.
+_SHORT_NS = 2_000_000
+#: prctl(2) option of Linux: the calling thread's timer slack.
+_PR_SET_TIMERSLACK = 29
+
+
+def fine_timer_slack(slack_ns: int = 1) -> bool:
+    """Set the calling thread's timer slack to ``slack_ns`` [ns] (Linux); True if it took.
+
+    Linux lets a normal (SCHED_OTHER) thread's timed sleeps run late by up to
+    its timer slack, 50 us by default, so that wake-ups can be merged. A
+    thread that keeps a 2 ms schedule wants them on time: with 1 ns the median
+    lateness of a wake-up drops by about that 50 us (``bench/bench_stream.py``
+    against ``cyclictest``). Per thread, unprivileged; elsewhere than Linux,
+    or without a C library to call, nothing changes and it returns False.
+
+    Examples
+    --------
+    >>> isinstance(fine_timer_slack(), bool)
+    True
+    """
+    if not sys.platform.startswith('linux'):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return int(libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(slack_ns), ctypes.c_ulong(0),
+                              ctypes.c_ulong(0), ctypes.c_ulong(0))) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 def sleep_until(deadline_ns: int, stop: threading.Event) -> bool:
@@ -55,7 +90,8 @@ def sleep_until(deadline_ns: int, stop: threading.Event) -> bool:
         Absolute deadline on the monotonic clock [ns]. A deadline in the past
         returns at once (the caller is late; it never sleeps to catch up).
     stop : threading.Event
-        Ends the wait early; it is checked at least every 50 ms.
+        Ends the wait early; it is checked at least every 50 ms, and every
+        2 ms over the last 2 ms.
 
     Returns
     -------
@@ -75,7 +111,10 @@ def sleep_until(deadline_ns: int, stop: threading.Event) -> bool:
         remaining = deadline_ns - time.monotonic_ns()
         if remaining <= 0:
             return True
-        stop.wait(min(remaining, _SLICE_NS) * 1e-9)
+        if remaining <= _SHORT_NS:
+            time.sleep(remaining * 1e-9)
+        else:
+            stop.wait(min(remaining - _SHORT_NS, _SLICE_NS) * 1e-9)
     return False
 
 
@@ -284,6 +323,7 @@ class DeadlineStreamer:
         return self._thread is not None and self._thread.is_alive()
 
     def _run(self, t0_mono: int) -> None:
+        fine_timer_slack()
         stats = self.stats
         assert self.t0_stamp_ns is not None
         offset = 0          # ns the schedule has been re-timed by (shift, abort)
