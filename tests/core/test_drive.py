@@ -192,6 +192,9 @@ def test_drive_step_bad_command():
     (dict(commands=[[0.0, 1.0], [1.0]]), r'commands must be a rectangular array'),
     (dict(w_max=-0.7), r'w_max must be a finite number > 0 \(or None\), got -0\.7'),
     (dict(kp=float('nan')), r'kp must be a finite number > 0, got nan'),
+    (dict(first=3), r'first must be an integer in \[0, 2\] \(a row of commands\), got 3'),
+    (dict(first=-1), r'first must be an integer in \[0, 2\].*got -1'),
+    (dict(first=1.5), r'first must be an integer in \[0, 2\].*got 1\.5'),
 ])
 def test_simulate_bad_input(kwargs, match):
     """Bad input for simulate: short, 1-D, ragged commands; bad w_max or gains."""
@@ -199,3 +202,21 @@ def test_simulate_bad_input(kwargs, match):
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         simulate(**args)
+
+
+@pytest.mark.parametrize('w_max', [None, W_M])
+@pytest.mark.parametrize('gains', [(KP, KV), ((KP, 10.0, KP, 60.0), (KV, 40.0, KV, 240.0))],
+                         ids=['one gain', 'per joint'])
+def test_simulate_from_a_row_equals_the_whole_run_bit_for_bit(w_max, gains):
+    """``first``: the rows returned are those of the whole run, exactly (the settling
+    tail is found on them). The unsaturated loop runs the skipped rows in 16384-row
+    blocks carrying the filter states; the edges of those blocks are tried."""
+    u = random_commands(n=40_000, j=4, seed=3)
+    kp, kv = gains
+    start = u[0] + 0.01
+    whole = simulate(u, kp, kv, T, w_max, initial_position=start)
+    for first in (1, 16_383, 16_384, 16_385, 32_768, 39_999):
+        part = simulate(u, kp, kv, T, w_max, initial_position=start, first=first)
+        for name, a, b in zip(('y', 'y_dot', 'w'), whole, part, strict=True):
+            assert b.shape == (u.shape[0] - first, u.shape[1])
+            assert np.array_equal(a[first:], b), (name, first)

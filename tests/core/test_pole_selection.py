@@ -179,6 +179,19 @@ def test_max_differential_input_location():
     assert (di.value, di.joint, di.sample) == (2e-3, 2, 3)
 
 
+@pytest.mark.parametrize('n', [2, 3, 16_384, 16_385, 16_386, 50_000])
+def test_max_differential_input_in_blocks_equals_one_diff(n):
+    """The blocked search equals argmax |np.diff| over the whole array, ties to the
+    earliest sample then the lowest joint, across the 16384-row block edges."""
+    rng = np.random.default_rng(n)
+    square = np.tile((np.arange(n) % 2)[:, None], (1, 3)).astype(float)   # all ties
+    for r in (rng.normal(size=(n, 3)), np.zeros((n, 3)), square):
+        dr = np.abs(np.diff(r, axis=0))
+        i, j = divmod(int(np.argmax(dr)), 3)
+        di = max_differential_input(r)
+        assert (di.value, di.joint, di.sample) == (dr[i, j], j, i + 1)
+
+
 def test_select_pole_for_trajectory_fills_location():
     """Section IV-A: the second joint carries dr_m; the result says where."""
     r = triangular_profile()

@@ -75,6 +75,9 @@ __all__ = [
 #: are counted by both.
 SATURATION_RTOL = 1e-9
 
+#: Rows per block when :func:`simulate` runs the linear loop over rows it does not return.
+_BLOCK = 16384
+
 #: A servo gain [1/s]: one value for every joint, or one per joint.
 Gains: TypeAlias = float | Sequence[float] | NDArray[np.float64]
 
@@ -374,7 +377,7 @@ def _simulate_sequential(u: NDArray[np.float64], kp: float | NDArray[np.float64]
 
 def simulate(commands: npt.ArrayLike, kp: Gains, kv: Gains, period: float,
              w_max: float | None = None, *, initial_position: npt.ArrayLike | None = None,
-             check_finite: bool = True
+             check_finite: bool = True, first: int = 0
              ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Simulate the drive over a whole command trajectory.
 
@@ -395,12 +398,18 @@ def simulate(commands: npt.ArrayLike, kp: Gains, kv: Gains, period: float,
         ``commands[0]`` (the robot starts where the commands start).
     check_finite : bool, optional
         See :func:`ff_common.validation.check_trajectory`.
+    first : int, optional
+        Return rows ``first .. N-1`` only (default 0: all). The rows before
+        are simulated for the state alone; unsaturated, they run through the
+        filters in blocks without being kept, so a caller that needs only the
+        end of a long trajectory (the settling tail) does not pay for whole
+        output arrays. The rows returned are those of ``first=0``, bit for bit.
 
     Returns
     -------
-    y, y_dot : ndarray, shape (N, J)
+    y, y_dot : ndarray, shape (N - first, J)
         Position [rad] and velocity [rad/s] at t = nT, before w[n] is applied.
-    w : ndarray, shape (N, J)
+    w : ndarray, shape (N - first, J)
         Control input [rad/s] applied over [nT, (n+1)T).
 
     Notes
@@ -426,36 +435,52 @@ def simulate(commands: npt.ArrayLike, kp: Gains, kv: Gains, period: float,
     groups = gain_groups(kp, kv, u.shape[1])
     period = check_positive('period', period)
     w_max = check_optional_positive('w_max', w_max)
+    if int(first) != first or not 0 <= first < u.shape[0]:
+        msg = (f'first must be an integer in [0, {u.shape[0] - 1}] (a row of commands), '
+               f'got {first!r}')
+        raise ValueError(msg)
+    first = int(first)
     y0 = (u[0].copy() if initial_position is None
           else check_vector('initial_position', initial_position, u.shape[1]))
     if len(groups) == 1:
-        return _simulate_single(u, groups[0][0], groups[0][1], period, w_max, y0)
+        return _simulate_single(u, groups[0][0], groups[0][1], period, w_max, y0, first)
     if w_max is None:
-        y, y_dot, w = np.empty_like(u), np.empty_like(u), np.empty_like(u)
+        shape = (u.shape[0] - first, u.shape[1])
+        y, y_dot, w = np.empty(shape), np.empty(shape), np.empty(shape)
         for gp, gv, cols in groups:
             y[:, cols], y_dot[:, cols], w[:, cols] = _simulate_single(
-                u[:, cols], gp, gv, period, None, y0[cols])
+                u[:, cols], gp, gv, period, None, y0[cols], first)
         return y, y_dot, w
     kp_arr = check_gains('kp', kp, u.shape[1])
     d = JointDiscretization.of(check_gains('kv', kv, u.shape[1]), period)
     y, y_dot, w, _ = _simulate_sequential(u, kp_arr, w_max, d, y0, np.zeros_like(y0))
-    return y, y_dot, w
+    return y[first:], y_dot[first:], w[first:]
 
 
 def _simulate_single(u: NDArray[np.float64], kp: float, kv: float, period: float,
-                     w_max: float | None, y0: NDArray[np.float64]
+                     w_max: float | None, y0: NDArray[np.float64], first: int = 0
                      ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """:func:`simulate` with one Kp, Kv for every column (validated arguments)."""
-    d = discretize_drive(kv, period)
-    if w_max is None:
-        tf = closed_loop_tf(kp, kv, period)
+    if w_max is not None:
+        d = discretize_drive(kv, period)
+        y, y_dot, w, _ = _simulate_sequential(u, kp, w_max, d, y0, np.zeros_like(y0))
+        return y[first:], y_dot[first:], w[first:]
+    tf = closed_loop_tf(kp, kv, period)
+    if first == 0:
         du = u - y0
         y = y0 + signal.lfilter(tf.num_y, tf.den, du, axis=0)
         y_dot = signal.lfilter(tf.num_v, tf.den, du, axis=0)
-        w = kp * (u - y)
-        return y, y_dot, w
-    y, y_dot, w, _ = _simulate_sequential(u, kp, w_max, d, y0, np.zeros_like(y0))
-    return y, y_dot, w
+        return y, y_dot, kp * (u - y)
+    # The same filters split at block edges, carrying their states (bit for bit).
+    zy, zv = np.zeros((2, u.shape[1])), np.zeros((2, u.shape[1]))
+    for i in range(0, first, _BLOCK):
+        du = np.subtract(u[i:min(i + _BLOCK, first)], y0)
+        _, zy = signal.lfilter(tf.num_y, tf.den, du, axis=0, zi=zy)
+        _, zv = signal.lfilter(tf.num_v, tf.den, du, axis=0, zi=zv)
+    du = u[first:] - y0
+    y = y0 + signal.lfilter(tf.num_y, tf.den, du, axis=0, zi=zy)[0]
+    y_dot = signal.lfilter(tf.num_v, tf.den, du, axis=0, zi=zv)[0]
+    return y, y_dot, kp * (u[first:] - y)
 
 
 def quantize(values: NDArray[np.float64], resolution: float) -> NDArray[np.float64]:

@@ -124,6 +124,10 @@ class DifferentialInput:
     sample: int
 
 
+#: Rows per block of :func:`max_differential_input`.
+_BLOCK = 16384
+
+
 def max_differential_input(taught: npt.ArrayLike, *,
                            check_finite: bool = True) -> DifferentialInput:
     """dr_m = max over joints and samples of |r[n] - r[n-1]| and where it occurs.
@@ -146,10 +150,22 @@ def max_differential_input(taught: npt.ArrayLike, *,
     DifferentialInput(value=0.002, joint=1, sample=1)
     """
     r = check_trajectory('taught', taught, check_finite=check_finite)
-    dr = np.abs(np.diff(r, axis=0))
-    flat = int(np.argmax(dr))
-    i, j = divmod(flat, r.shape[1])
-    return DifferentialInput(value=float(dr[i, j]), joint=int(j), sample=int(i) + 1)
+    steps = r.shape[0] - 1
+    # In blocks through one buffer: no (N - 1, J) temporaries for a long trajectory.
+    buf = np.empty((min(_BLOCK, steps), r.shape[1]))
+    best, where = -np.inf, 0
+    for i in range(0, steps, _BLOCK):
+        dr = buf[:min(_BLOCK, steps - i)]
+        np.subtract(r[i + 1:i + 1 + dr.shape[0]], r[i:i + dr.shape[0]], out=dr)
+        np.abs(dr, out=dr)
+        flat = int(np.argmax(dr))
+        value = float(dr.flat[flat])
+        if value > best or np.isnan(value):      # ties: the earlier block's
+            best, where = value, i * r.shape[1] + flat
+            if np.isnan(value):
+                break
+    sample, joint = divmod(where, r.shape[1])
+    return DifferentialInput(value=best, joint=int(joint), sample=int(sample) + 1)
 
 
 def _duration_s(d: Any) -> float:

@@ -247,43 +247,62 @@ def _hold(reference: NDArray[np.float64], rows: int) -> NDArray[np.float64]:
 
 
 def _at_rest(end: NDArray[np.float64], u: NDArray[np.float64], v: NDArray[np.float64],
-             w: NDArray[np.float64], n: int, period: float) -> NDArray[np.bool_]:
-    """ok[k]: stream sample n - 1 + k is at rest (the module's step 4), k = 0 .. len(u) - n."""
+             w: NDArray[np.float64], n: int, period: float, first: int
+             ) -> NDArray[np.bool_]:
+    """ok[k]: stream sample n - 1 + k is at rest (the module's step 4), k = 0 .. len(u) - n.
+
+    ``v`` and ``w`` hold the simulated rows ``first ..`` (``first <= n - 1``) of u's.
+    """
     last = u.shape[0] - 1                  # y' after the step with u[i] is v[i + 1]
     ok: NDArray[np.bool_] = (
         (np.max(np.abs(u[n - 1:last] - end), axis=1) <= SETTLE_POSITION)
         & (np.max(np.abs(np.diff(u[n - 2:last], axis=0)), axis=1) <= SETTLE_VELOCITY * period)
-        & (np.max(np.abs(v[n:]), axis=1) <= SETTLE_VELOCITY)
-        & (np.max(np.abs(w[n - 1:last]), axis=1) <= SETTLE_VELOCITY))
+        & (np.max(np.abs(v[n - first:]), axis=1) <= SETTLE_VELOCITY)
+        & (np.max(np.abs(w[n - 1 - first:last - first]), axis=1) <= SETTLE_VELOCITY))
     return ok
 
 
+@dataclass(frozen=True)
+class _Settled:
+    """What :func:`_settle` finds: H, and the stream computed over at least H + eta more rows."""
+
+    settle: int                         # H
+    settled: bool
+    reference: NDArray[np.float64]      # r held on its last row, >= N + H rows
+    commands: NDArray[np.float64]       # u for it, rad
+    w: NDArray[np.float64]              # the simulated w of rows `first` .. of u, rad/s
+    first: int
+
+
 def _settle(reference: NDArray[np.float64], mu: float | None, cfg: CompensatorConfig,
-            start: NDArray[np.float64] | None, w_max: float | None
-            ) -> tuple[int, bool, NDArray[np.float64], NDArray[np.float64]]:
-    """(H, settled, u, w) of the settling tail; u, w computed over at least H + eta more rows.
+            start: NDArray[np.float64] | None, w_max: float | None) -> _Settled:
+    """The settling tail H of the stream, with the longer stream it was found on.
 
     The stream is extended by 4 eta held rows (eta: eq. 21, the slowest joint's), then
     doubled, until a tail sample H is found after which every computed sample is at rest
     with at least eta of them to spare; at most :data:`SETTLE_MAX_TIME`. The servo is
     simulated unsaturated (``w_max`` None: the linear fast path), or saturating at
     ``w_max`` for a stream whose exact check exceeds it (a saturated drive lags longer).
+    Only the rows from N - 2 on are kept from the simulation (the rest runs for the
+    loop's state alone), except uncompensated (``mu`` None), whose peak is max |w|.
     """
     n = reference.shape[0]
     kv, _ = cfg.gains(reference.shape[1])
     eta = max(decay_horizon(float(k), cfg.period, cfg.p) for k in set(kv.tolist()))
     cap = max(1, round(SETTLE_MAX_TIME / cfg.period))
     extra = min(4 * eta, cap + eta + 1)
+    first = 0 if mu is None else n - 2
     while True:
-        u = _commands(_hold(reference, extra), mu, cfg)
+        held = _hold(reference, extra)
+        u = _commands(held, mu, cfg)
         _, v, w = simulate(u, cfg.kp, cfg.kv, cfg.period, w_max, initial_position=start,
-                           check_finite=False)
-        bad = np.flatnonzero(~_at_rest(reference[-1], u, v, w, n, cfg.period))
+                           check_finite=False, first=first)
+        bad = np.flatnonzero(~_at_rest(reference[-1], u, v, w, n, cfg.period, first))
         h = int(bad[-1]) + 1 if bad.size else 0
         if h <= cap and extra - 1 - h >= eta:
-            return h, True, u, w
+            return _Settled(h, True, held, u, w, first)
         if extra > cap + eta:
-            return cap, False, u, w
+            return _Settled(cap, False, held, u, w, first)
         extra = min(2 * extra, cap + eta + 1)
 
 
@@ -301,20 +320,23 @@ def _stream(reference: NDArray[np.float64], mu: float | None, cfg: CompensatorCo
 def _settled_stream(reference: NDArray[np.float64], mu: float | None, cfg: CompensatorConfig,
                     start: NDArray[np.float64] | None, w_max: float | None) -> _Stream:
     """:func:`_stream` with the tail found on the servo saturating at ``w_max`` (None: not)."""
-    h, settled, u, w = _settle(reference, mu, cfg, start, w_max)
-    rows = reference.shape[0] + h
-    held = _hold(reference, h)
+    found = _settle(reference, mu, cfg, start, w_max)
+    rows = reference.shape[0] + found.settle
+    # Views of the longer computation: r held for H rows, and (F is causal) u for it, bit
+    # for bit; the few rows beyond stay allocated with them.
+    held, u = found.reference[:rows], found.commands[:rows]
     if mu is None:
+        w = found.w
         if w_max is not None:          # the exact check is unsaturated
             _, _, w = simulate(held, cfg.kp, cfg.kv, cfg.period, initial_position=start,
                                check_finite=False)
+        assert found.first == 0
         peak: NDArray[np.float64] = np.max(np.abs(w[:rows]), axis=0)
     else:
         peak = simulated_peak(held, mu, cfg.kv, cfg.kp, cfg.period,
                               discretization=cfg.discretization, initial_position=start,
                               check_finite=False)
-    # F is causal: the first rows of the longer computation are compensate(held), bit for bit.
-    return _Stream(held, np.array(u[:rows]), peak, h, settled)
+    return _Stream(held, u, peak, found.settle, found.settled)
 
 
 def _approach_stream(r: NDArray[np.float64], mu: float | None, cfg: CompensatorConfig,
