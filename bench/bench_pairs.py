@@ -37,9 +37,18 @@ over the pairs, the worst pair, total lost, how many pairs had < 1 % late, the w
 (``/proc/<pid>/stat`` utime + stime, in % of one core; the machine has
 ``os.cpu_count()`` cores), and the processes that took more than 2 s to exit after
 SIGINT. The figure of the issue is the largest k whose worst pair is under 1 %
-late with nothing lost. ``--repeat`` runs each k several times (default 1); the row
-then gives the median of the runs' medians, the worst pair over all runs and the
-total lost.
+late with nothing lost.
+
+The machine's own share, measured beside them: ``cyclictest -m -i 2000`` (Debian
+rt-tests, installed by ``bench_stream.ensure_cyclictest``; a C thread that only
+sleeps to 2 ms deadlines, SCHED_OTHER as the nodes) runs for the length of every
+k's streams, alongside them, and once alone before the first k (row ``0``). Its
+**late %** counts wake-ups more than 1 ms late, as the streams' do: what this
+machine gives any thread at that load, the floor under the pairs' figures.
+
+``--repeat`` runs each k several times (default 1); the row then gives the
+median of the runs' medians, the worst pair over all runs, the total lost and
+the median cyclictest figure.
 
 Fresh ROS_DOMAIN_ID (random in 150-200, checked free with
 ``ff_bringup.pipeline.foreign_pipeline``) and ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST;
@@ -85,6 +94,8 @@ TARGET_PAIRS = 6
 EXIT_BUDGET_S = 2.0
 #: How often a trajectory refused for stale feedback is sent again.
 RETRIES = 3
+#: cyclictest histogram range [us]; later wake-ups count as overflows (late).
+CYCLICTEST_HIST_US = 100_000
 
 
 def free_domain(tries: int = 5) -> int:
@@ -288,6 +299,40 @@ def pair_rows(h: Harness) -> list[dict[str, Any]]:
     return rows
 
 
+class Cyclictest:
+    """``cyclictest -m -i 2000`` for ``seconds``, in the background; :meth:`late_percent`
+    waits for it and gives the % of its wake-ups more than 1 ms late (None: none ran)."""
+
+    def __init__(self, seconds: float) -> None:
+        from bench_stream import ensure_cyclictest
+
+        path, self.skipped = ensure_cyclictest()
+        self.proc: subprocess.Popen[str] | None = None
+        if path is not None:
+            loops = max(1, round(seconds / PERIOD))
+            self.proc = subprocess.Popen(
+                [path, '-m', '-i', str(round(PERIOD * 1e6)), '-l', str(loops), '-q',
+                 '-h', str(CYCLICTEST_HIST_US)],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def late_percent(self, timeout: float = 60.0) -> float | None:
+        from bench_stream import parse_cyclictest
+
+        if self.proc is None:
+            return None
+        try:
+            out, _ = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.communicate()
+            return None
+        p = parse_cyclictest(out)
+        hist, overflow = p['hist'], p.get('Histogram Overflows', 0)
+        n = sum(hist.values()) + overflow
+        late = sum(c for us, c in hist.items() if us > 0.5 * PERIOD * 1e6) + overflow
+        return 100.0 * late / n if n else None
+
+
 def run_k(k: int, data: bytes, r0: list[float], seconds: float, env: dict[str, str],
           logs: Path) -> dict[str, Any]:
     """One run of k pairs: per-pair rows, CPU over the stream, exit times."""
@@ -295,6 +340,7 @@ def run_k(k: int, data: bytes, r0: list[float], seconds: float, env: dict[str, s
     h = Harness(k)
     error = ''
     cpu0 = cpu1 = t0 = t1 = 0.0
+    cyclictest: float | None = None
     try:
         for i in range(k):
             procs += start_pair(i, r0, env, logs)
@@ -304,8 +350,10 @@ def run_k(k: int, data: bytes, r0: list[float], seconds: float, env: dict[str, s
         h.wait(h.prepared, 30.0, 'every compensator to prepare its trajectory')
         cpu0, t0 = sum(cpu_seconds(p.pid) for _, p in procs), time.monotonic()
         h.start_all()
+        probe = Cyclictest(seconds)
         h.wait(h.streamed, 2.0 * seconds + 30.0, 'every stream to end')
         cpu1, t1 = sum(cpu_seconds(p.pid) for _, p in procs), time.monotonic()
+        cyclictest = probe.late_percent()
         # the servos' counts come once a second: wait for the last ones (a servo that
         # never counts every command lost some)
         with contextlib.suppress(RuntimeError):
@@ -321,7 +369,8 @@ def run_k(k: int, data: bytes, r0: list[float], seconds: float, env: dict[str, s
     return {'k': k, 'pairs': rows, 'error': error,
             'cpu_percent': 100.0 * (cpu1 - cpu0) / (t1 - t0) if t1 > t0 else float('nan'),
             'window_s': t1 - t0, 'exit_s_max': max(exits.values(), default=0.0),
-            'slow_exits': slow, 'returncodes': {n: p.returncode for n, p in procs}}
+            'slow_exits': slow, 'returncodes': {n: p.returncode for n, p in procs},
+            'cyclictest_late_percent': cyclictest}
 
 
 def summarize(k: int, runs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -339,30 +388,45 @@ def summarize(k: int, runs: list[dict[str, Any]]) -> dict[str, Any]:
             'cpu_percent': statistics.median(r['cpu_percent'] for r in runs),
             'slow_exits': sum(len(r['slow_exits']) for r in runs),
             'errors': [r['error'] for r in runs if r['error']],
+            'cyclictest_late_percent': _median_of(r['cyclictest_late_percent'] for r in runs),
             'met': worst['late_percent'] < LATE_TARGET_PERCENT and not any(
                 p['lost'] for p in pairs) and not any(r['error'] for r in runs)}
 
 
-def print_table(rows: list[dict[str, Any]], args: argparse.Namespace, cores: int) -> None:
+def _median_of(values: Any) -> float | None:
+    got = [v for v in values if v is not None]
+    return statistics.median(got) if got else None
+
+
+def _pct(value: float | None) -> str:
+    return '-' if value is None else f'{value:.2f}'
+
+
+def print_table(rows: list[dict[str, Any]], args: argparse.Namespace, cores: int,
+                alone: float | None) -> None:
     print(f'bench_pairs: k compensator + servo pairs (6 joints, lockstep, T = 2 ms, '
           f'{args.seconds:g} s streams) on {cores} cores; late = > 1 ms after due; '
           f'{args.repeat} run(s) per k')
     head = (f'{"pairs":>5} {"median late %":>14} {"worst pair late %":>24} {"lost":>6} '
             f'{"< 1 % late":>11} {"max late [ms]":>14} {"CPU % (1 core)":>15} '
-            f'{"exit > 2 s":>11}')
+            f'{"exit > 2 s":>11} {"cyclictest late %":>18}')
     print(head)
     print('-' * len(head))
+    print(f'{0:>5} {"-":>14} {"-":>24} {"-":>6} {"-":>11} {"-":>14} {"-":>15} {"-":>11} '
+          f'{_pct(alone):>18}')
     for r in rows:
         worst = f'{r["worst_late_percent"]:.2f} ({r["worst_pair"]})'
         under = f'{r["pairs_under_target"]}/{r["pairs_total"]}'
         print(f'{r["k"]:>5} {r["median_late_percent"]:>14.2f} {worst:>24} {r["lost"]:>6} '
               f'{under:>11} {r["max_lateness_ms"]:>14.2f} {r["cpu_percent"]:>15.0f} '
-              f'{r["slow_exits"]:>11}')
+              f'{r["slow_exits"]:>11} {_pct(r["cyclictest_late_percent"]):>18}')
         if r['incomplete']:
             print(f'      {r["incomplete"]} stream(s) did not complete (see the JSON)')
     best = max((r['k'] for r in rows if r['met']), default=0)
     print(f'largest k with every pair < {LATE_TARGET_PERCENT:g} % late and nothing lost: {best} '
           f'(target >= {TARGET_PAIRS}: {"met" if best >= TARGET_PAIRS else "MISSED"})')
+    print('cyclictest late %: wake-ups of a C thread sleeping to 2 ms deadlines more than 1 ms '
+          'late, beside the k pairs\' streams (row 0: alone); the machine\'s own floor')
 
 
 def main() -> int:
@@ -382,6 +446,7 @@ def main() -> int:
     logs = Path(tempfile.mkdtemp(prefix='bench_pairs_'))
     print(f'domain {domain}, logs in {logs}', file=sys.stderr)
     runs: dict[int, list[dict[str, Any]]] = {k: [] for k in args.pairs}
+    alone = Cyclictest(args.seconds).late_percent(timeout=args.seconds * 10 + 60)
     for rep in range(args.repeat):
         for k in args.pairs:
             run_logs = logs / f'k{k}_run{rep}'
@@ -389,12 +454,13 @@ def main() -> int:
             runs[k].append(run_k(k, data, r0, args.seconds, env, run_logs))
     rows = [summarize(k, runs[k]) for k in args.pairs]
     cores = os.cpu_count() or 0
-    print_table(rows, args, cores)
+    print_table(rows, args, cores, alone)
     best = max((row['k'] for row in rows if row['met']), default=0)
     print(json.dumps({'bench': 'pairs', 'seconds': args.seconds, 'repeat': args.repeat,
                       'cores': cores, 'domain': domain, 'logs': str(logs),
                       'late_target_percent': LATE_TARGET_PERCENT, 'target_pairs': TARGET_PAIRS,
                       'pairs_met': best, 'met': best >= TARGET_PAIRS, 'rows': rows,
+                      'cyclictest_alone_late_percent': alone,
                       'runs': {str(k): v for k, v in runs.items()}}))
     return 0
 

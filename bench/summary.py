@@ -276,9 +276,15 @@ def pairs_rows(rec: dict[str, Any]) -> list[Row]:
             if r.get('incomplete'):
                 note += f", {r.get('incomplete')} stream(s) incomplete"
         met = get(r, 'met')
-        rows.append(Row('pairs', f'pairs, k = {k}: late % of the worst pair',
-                        stat(get(r, 'worst_late_percent')), target=f'< {PAIR_LATE_PCT:g} %',
+        worst, floor = stat(get(r, 'worst_late_percent')), stat(get(r, 'cyclictest_late_percent'))
+        rows.append(Row('pairs', f'pairs, k = {k}: late % of the worst pair', worst,
+                        'cyclictest beside them' if floor is not None else '', floor,
+                        over(worst, floor), target=f'< {PAIR_LATE_PCT:g} %',
                         met=met if isinstance(met, bool) else None, note=note))
+    alone = stat(get(rec, 'cyclictest_alone_late_percent'))
+    if alone is not None:
+        rows.append(Row('pairs', 'cyclictest alone: late % (> 1 ms) of its 2 ms wake-ups',
+                        alone, note="the machine's own floor under the pairs' figures"))
     return rows
 
 

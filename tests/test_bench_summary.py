@@ -70,10 +70,11 @@ def pairs() -> dict[str, Any]:
     rows = [{'k': k, 'runs': 1, 'median_late_percent': v / 2, 'worst_late_percent': v,
              'worst_pair': '/pair1', 'lost': 0, 'pairs_under_target': k, 'pairs_total': k,
              'incomplete': 0, 'max_lateness_ms': 5.0, 'cpu_percent': float('nan'),
-             'slow_exits': 0, 'errors': [], 'met': v < 1.0} for k, v in late.items()]
+             'slow_exits': 0, 'errors': [], 'met': v < 1.0,
+             'cyclictest_late_percent': v / 4} for k, v in late.items()]
     return {'bench': 'pairs', 'seconds': 10.0, 'repeat': 1, 'cores': 2, 'pairs_met': 6,
             'met': True, 'late_target_percent': 1.0, 'target_pairs': 6, 'rows': rows,
-            'runs': {}}
+            'cyclictest_alone_late_percent': 0.05, 'runs': {}}
 
 
 def stream() -> dict[str, Any]:
@@ -213,6 +214,8 @@ def test_pairs_and_stream_rows(table: dict[str, Any]) -> None:
     for k, worst, met in ((1, 0.1, True), (6, 0.9, True), (8, 3.0, False)):
         row = find(table, f'pairs, k = {k}:')
         assert row.measured.median == worst and row.met is met
+        assert row.baseline.median == worst / 4 and row.ratio == pytest.approx(4.0)
+    assert find(table, 'cyclictest alone').measured.median == 0.05
     p50 = find(table, 'stream lateness p50')
     assert p50.measured.median == 0.09 and p50.baseline.median == 0.07
     assert p50.ratio == pytest.approx(0.09 / 0.07) and p50.met is True
