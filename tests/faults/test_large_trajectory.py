@@ -18,7 +18,18 @@ before, at the peak (VmHWM) and afterwards.
   the issue names. The delivery of the 40 MB message before that is DDS's
   and is measured and printed, not asserted. The 40 MB are published from a
   process of their own: sent from the test process, they delay its own DDS
-  traffic (the calls it times) by ~2 s.
+  traffic (the calls it times) by ~2 s. This VM itself stalls now and then for
+  tens of ms, over 100 ms at times (bench_stream: cyclictest's worst wake-up
+  18-72 ms with nothing else running): a process of its own that only sleeps
+  1 ms at a time records every stall of 50 ms or more, and a call that
+  overlapped one is the machine's, not the node's (printed, and not excused
+  otherwise: a node that holds its executor for 100 ms fails whatever the
+  machine does).
+
+The compensator runs with ``feedback_timeout`` 1 s: the robot here is the test
+process's FakeRobot (100 Hz), which that busy process can pause for more than
+the default 0.1 s, and a stream ended by the watchdog (tests/faults/test_peer_loss.py
+tests it) would end this test before it measured anything.
 """
 
 from __future__ import annotations
@@ -86,13 +97,49 @@ def _publish_elsewhere(data: bytes, tmp_path) -> tuple[subprocess.Popen, float]:
     return proc, float(proc.stdout.readline())
 
 
+_STALL_MONITOR = r'''
+import sys, time
+gap = float(sys.argv[1])
+print('ready', flush=True)
+last = time.monotonic()
+while True:
+    time.sleep(0.001)
+    now = time.monotonic()
+    if now - last >= gap:
+        print(last, now, flush=True)
+    last = now
+'''
+
+
+class StallMonitor:
+    """A process that sleeps 1 ms at a time and reports each gap of ``gap`` s or more:
+    the machine's own stalls, on the monotonic clock every process shares."""
+
+    def __init__(self, gap: float = 0.05) -> None:
+        self.proc = subprocess.Popen([sys.executable, '-c', _STALL_MONITOR, str(gap)],
+                                     stdout=subprocess.PIPE, text=True)
+        assert self.proc.stdout is not None and self.proc.stdout.readline() == 'ready\n'
+
+    def stop(self) -> list[tuple[float, float]]:
+        """End it; the stalls it saw, as (start, end) monotonic times."""
+        self.proc.terminate()
+        out, _ = self.proc.communicate(timeout=10)
+        return [(float(a), float(b)) for a, b in (line.split() for line in out.splitlines())]
+
+
+def _machine_stalled(start: float, latency: float, stalls: list[tuple[float, float]]) -> bool:
+    """Whether a stall of the machine overlapped the call made at ``start``."""
+    return any(a < start + latency and b > start for a, b in stalls)
+
+
 def _run(launch, probe, tmp_path):
     t = time.perf_counter()
     r = ramp_trajectory(N)
     data = joint_trajectory_cdr(r)
     build = time.perf_counter() - t
     FakeRobot(probe.node, positions=r[0])
-    _, comp = start_cell(launch, probe, None, compensator={'max_samples': 2_000_000})
+    _, comp = start_cell(launch, probe, None, compensator={'max_samples': 2_000_000,
+                                                           'feedback_timeout': 1.0})
     # A second participant for the service calls, so that the probe's own (which sends
     # the 40 MB) is not what delays them (it is not: the latency is the same from both).
     caller_graph = Graph()
@@ -101,6 +148,7 @@ def _run(launch, probe, tmp_path):
         caller.call(GetState, '/ff_compensator/get_state')       # the client is ready
         time.sleep(1.0)
         baseline = comp.status_kb('VmRSS')
+        monitor = StallMonitor()
         sender, t0 = _publish_elsewhere(data, tmp_path)
         publish = 0.0
         calls, rss = [], [baseline]
@@ -123,8 +171,9 @@ def _run(launch, probe, tmp_path):
         if 'sender' in locals():
             sender.kill()
             sender.wait(5)
+        stalls = monitor.stop() if 'monitor' in locals() else []
     response, _ = probe.call(Trigger, '/ff_compensator/stop')
-    assert response.success, response.message
+    assert response.success, f'{response.message}:\n{comp.output()[-3000:]}'
     final = probe.wait_status(STREAM, lambda s: s.values.get('state') == 'stopped', 30,
                               'the stream stopped', since=t0)
     assert int(final.values['total']) < 10_000
@@ -135,14 +184,19 @@ def _run(launch, probe, tmp_path):
     preparing = probe.status(STREAM, lambda s: s.values.get('state') == 'preparing', since=t0)
     assert preparing is not None, 'no preparing status'
     received = preparing.t - t0
-    latencies = [lat for t_call, lat in calls if t_call >= received]
+    during = [(t_call, lat) for t_call, lat in calls if t_call >= received]
+    latencies = [lat for t_call, lat in during if not _machine_stalled(t0 + t_call, lat, stalls)]
+    excused = [(round(t, 2), round(lat * 1e3, 1)) for t, lat in during
+               if _machine_stalled(t0 + t, lat, stalls)]
     print(f'\n10^6 points: {len(data) / 1e6:.1f} MB of CDR built in {build:.2f} s, published '
           f'in {publish:.3f} s; received {received:.2f} s and first sample {started:.2f} s '
           f'after publishing; get_state '
           f'calls (s after publish, latency ms): '
           f'{[(round(a, 2), round(b * 1e3, 1)) for a, b in calls]}; VmRSS before '
           f'{baseline / MB:.0f} MB, peak {peak / MB:.0f} MB, after {after / MB:.0f} MB '
-          f'(Prepared arrays kept: {kept / MB:.0f} MB)')
+          f'(Prepared arrays kept: {kept / MB:.0f} MB); machine stalls >= 50 ms '
+          f'(s after publish, ms): {[(round(a - t0, 2), round((b - a) * 1e3)) for a, b in stalls]}'
+          f', calls that overlapped one: {excused}')
     return {'latencies': latencies, 'baseline': baseline, 'peak': peak, 'after': after,
             'kept': kept, 'message': len(data) // 1024}
 
