@@ -270,8 +270,8 @@ class _Settled:
     settled: bool
     reference: NDArray[np.float64]      # r held on its last row, >= N + H rows
     commands: NDArray[np.float64]       # u for it, rad
-    w: NDArray[np.float64]              # the simulated w of rows `first` .. of u, rad/s
-    first: int
+    w: NDArray[np.float64]              # simulated w, rad/s: every row when mu is None,
+                                        # else from row N - 2 on
 
 
 def _settle(reference: NDArray[np.float64], mu: float | None, cfg: CompensatorConfig,
@@ -300,9 +300,9 @@ def _settle(reference: NDArray[np.float64], mu: float | None, cfg: CompensatorCo
         bad = np.flatnonzero(~_at_rest(reference[-1], u, v, w, n, cfg.period, first))
         h = int(bad[-1]) + 1 if bad.size else 0
         if h <= cap and extra - 1 - h >= eta:
-            return _Settled(h, True, held, u, w, first)
+            return _Settled(h, True, held, u, w)
         if extra > cap + eta:
-            return _Settled(cap, False, held, u, w, first)
+            return _Settled(cap, False, held, u, w)
         extra = min(2 * extra, cap + eta + 1)
 
 
@@ -326,11 +326,10 @@ def _settled_stream(reference: NDArray[np.float64], mu: float | None, cfg: Compe
     # for bit; the few rows beyond stay allocated with them.
     held, u = found.reference[:rows], found.commands[:rows]
     if mu is None:
-        w = found.w
+        w = found.w                    # every row: uncompensated, the peak is max |w|
         if w_max is not None:          # the exact check is unsaturated
             _, _, w = simulate(held, cfg.kp, cfg.kv, cfg.period, initial_position=start,
                                check_finite=False)
-        assert found.first == 0
         peak: NDArray[np.float64] = np.max(np.abs(w[:rows]), axis=0)
     else:
         peak = simulated_peak(held, mu, cfg.kv, cfg.kp, cfg.period,
