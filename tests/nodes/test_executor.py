@@ -219,6 +219,7 @@ class Probe(Node):
 
     def destroy_node(self):
         print('context ok in destroy_node:', self.context.ok(), flush=True)
+        print('switch interval:', sys.getswitchinterval(), flush=True)
         super().destroy_node()
 
 spin_node(Probe)
@@ -261,6 +262,7 @@ def test_spin_node_signals_keep_the_context_alive_for_destroy_node(env_executor,
     assert code == 0, out
     assert used in out, out
     assert 'context ok in destroy_node: True' in out, out
+    assert f'switch interval: {ros.SWITCH_INTERVAL}' in out, out     # 1 ms, not 5
     assert 'Traceback' not in out, out
     assert elapsed < 2.0, f'{elapsed:.2f} s'
 

@@ -21,6 +21,7 @@ import collections
 import dataclasses
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
@@ -41,7 +42,7 @@ from rclpy.type_support import check_is_valid_msg_type
 __all__ = ['declare_config', 'read_config_values', 'changed_values', 'spin_node',
            'stamp_from_ns', 'ns_from_stamp', 'diagnostic_array', 'ExecutorCalls',
            'EXECUTORS', 'EXECUTOR_ENV', 'requested_executor', 'events_unsupported',
-           'untracked_subscription', 'PolledSubscription', 'log_at']
+           'untracked_subscription', 'PolledSubscription', 'log_at', 'SWITCH_INTERVAL']
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
@@ -166,6 +167,9 @@ EXECUTORS = ('events', 'single')
 #: :func:`spin_node`: ``FF_EXECUTOR=single`` forces the SingleThreadedExecutor.
 EXECUTOR_ENV = 'FF_EXECUTOR'
 
+#: GIL switch interval [s] of every node process (:func:`spin_node`, Notes).
+SWITCH_INTERVAL = 0.001
+
 
 def requested_executor(executor: str | None = None) -> str:
     """The executor asked for: ``$FF_EXECUTOR`` if set, else ``executor``, else 'events'.
@@ -253,6 +257,13 @@ def spin_node(factory: Callable[[], Node], *, args: list[str] | None = None,
 
     Notes
     -----
+    The process's GIL switch interval is set to :data:`SWITCH_INTERVAL` (1 ms,
+    CPython's default is 5 ms): a thread that waits for the GIL while another
+    runs Python code gets it within that time. The nodes run an executor beside
+    a worker or a 2 ms clock; with 5 ms, a 10^6-point preparation on the worker
+    delayed service answers by up to 336 ms (tests/faults/test_large_trajectory.py,
+    3 runs of 12 over 100 ms), with 1 ms by 32 ms at most in 6 runs.
+
     rclpy's own signal handler shuts the context down at once on Ctrl-C, so a
     node could no longer publish. Here SIGINT and SIGTERM only end the spin
     loop (within 0.1 s): ``destroy_node`` then runs with the context alive, so
@@ -269,6 +280,7 @@ def spin_node(factory: Callable[[], Node], *, args: list[str] | None = None,
         rclpy.logging.get_logger('main').fatal(f'invalid executor: {exc}')
         raise SystemExit(2) from None
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    sys.setswitchinterval(SWITCH_INTERVAL)
     stop = threading.Event()
 
     def install() -> dict[int, Any]:
