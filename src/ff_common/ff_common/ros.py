@@ -262,7 +262,7 @@ def spin_node(factory: Callable[[], Node], *, args: list[str] | None = None,
     runs Python code gets it within that time. The nodes run an executor beside
     a worker or a 2 ms clock; with 5 ms, a 10^6-point preparation on the worker
     delayed service answers by up to 336 ms (tests/faults/test_large_trajectory.py,
-    3 runs of 12 over 100 ms), with 1 ms by 32 ms at most in 6 runs.
+    3 runs of 12 over 100 ms), with 1 ms by 60 ms at most in 12 runs.
 
     rclpy's own signal handler shuts the context down at once on Ctrl-C, so a
     node could no longer publish. Here SIGINT and SIGTERM only end the spin

@@ -160,10 +160,10 @@ def max_differential_input(taught: npt.ArrayLike, *,
         np.abs(dr, out=dr)
         flat = int(np.argmax(dr))
         value = float(dr.flat[flat])
-        if value > best or np.isnan(value):      # ties: the earlier block's
+        if value > best or np.isnan(value):      # ties: the earlier block's; NaN: the first
             best, where = value, i * r.shape[1] + flat
-            if np.isnan(value):
-                break
+        if np.isnan(value):
+            break
     sample, joint = divmod(where, r.shape[1])
     return DifferentialInput(value=best, joint=int(joint), sample=int(sample) + 1)
 
