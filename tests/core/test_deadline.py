@@ -187,3 +187,27 @@ def test_the_stream_thread_runs_with_a_fine_timer_slack():
     assert seen == [1, 1]
     assert _timer_slack_ns() == before
     assert fine_timer_slack(before) is True and _timer_slack_ns() == before
+
+
+def test_running_from_start_until_the_thread_and_on_done_have_ended(monkeypatch):
+    """``running`` is True from start() on, also in the moment Thread.start() still waits
+    for the new thread (is_alive() False there: a stream just started looked ended to a
+    second start or a waiting test), and through on_done; False once both are over."""
+    release, in_done = threading.Event(), threading.Event()
+
+    def on_done(stats):
+        in_done.set()
+        release.wait(5.0)
+
+    streamer = DeadlineStreamer(T, 3, lambda n, ns: None, on_done=on_done)
+    assert not streamer.running
+    streamer.start()
+    assert streamer.running
+    monkeypatch.setattr(threading.Thread, 'is_alive', lambda self: False)   # the window
+    assert streamer.running
+    monkeypatch.undo()
+    assert in_done.wait(5.0)
+    assert streamer.running                    # on_done is part of the stream's end
+    release.set()
+    assert streamer.join(5.0)
+    assert not streamer.running

@@ -255,6 +255,7 @@ class DeadlineStreamer:
         threshold = 0.5 * period if late_threshold is None else float(late_threshold)
         self.stats = StreamStats(total=int(total), late_threshold=threshold)
         self._stop = threading.Event()
+        self._finished = threading.Event()      # set when the stream thread ends
         self._thread: threading.Thread | None = None
         self.t0_stamp_ns: int | None = None
         self.error: BaseException | None = None
@@ -319,8 +320,13 @@ class DeadlineStreamer:
 
     @property
     def running(self) -> bool:
-        """True while the stream thread is alive."""
-        return self._thread is not None and self._thread.is_alive()
+        """True from :meth:`start` until the stream thread has ended (``on_done`` included).
+
+        Not ``Thread.is_alive``: that is False while ``Thread.start`` is still
+        waiting for the new thread to run, so a stream just started would look
+        ended to whoever asked in that window (a second start, a test's wait).
+        """
+        return self._thread is not None and not self._finished.is_set()
 
     def _run(self, t0_mono: int) -> None:
         fine_timer_slack()
@@ -356,8 +362,11 @@ class DeadlineStreamer:
         except BaseException as exc:  # reported by the owner, never silently lost
             self.error = exc
         finally:
-            if self._on_done is not None:
-                self._on_done(stats)
+            try:
+                if self._on_done is not None:
+                    self._on_done(stats)
+            finally:
+                self._finished.set()
 
     # The clock, overridable by a test double (tests/core/test_deadline.py).
     def _now_ns(self) -> int:
