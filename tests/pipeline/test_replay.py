@@ -275,8 +275,12 @@ def test_recorded_taught_data_drives_a_fresh_compensator_and_servo(graph, demo_b
     from servo_sim.node import ServoSimNode
 
     run = load_run(demo_bag)
+    # feedback_timeout 1 s: compensator, servo and probe share this test process, which
+    # the machine can stall for over 0.1 s (a stall of 126 ms once in CI); the watchdog
+    # would then end the stream, which this test is not about (tests/faults test it).
     comp = graph.add(CompensatorNode(context=graph.context, parameter_overrides=[
-        Parameter('wait_for_subscribers', value=1), Parameter('start_delay', value=0.2)]))
+        Parameter('wait_for_subscribers', value=1), Parameter('start_delay', value=0.2),
+        Parameter('feedback_timeout', value=1.0)]))
     # The stand-in robot rests where the recorded run started (the compensator refuses
     # a trajectory that does not start where the robot is).
     graph.add(ServoSimNode(context=graph.context, parameter_overrides=[
