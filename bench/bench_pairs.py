@@ -316,7 +316,7 @@ class Cyclictest:
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     def late_percent(self, timeout: float = 60.0) -> float | None:
-        from bench_stream import parse_cyclictest
+        from bench_stream import late_wakeups, parse_cyclictest
 
         if self.proc is None:
             return None
@@ -326,10 +326,7 @@ class Cyclictest:
             self.proc.kill()
             self.proc.communicate()
             return None
-        p = parse_cyclictest(out)
-        hist, overflow = p['hist'], p.get('Histogram Overflows', 0)
-        n = sum(hist.values()) + overflow
-        late = sum(c for us, c in hist.items() if us > 0.5 * PERIOD * 1e6) + overflow
+        late, n = late_wakeups(parse_cyclictest(out), 0.5 * PERIOD * 1e6)
         return 100.0 * late / n if n else None
 
 

@@ -434,6 +434,14 @@ def parse_cyclictest(text: str) -> dict:
     return {'hist': hist, **info}
 
 
+def late_wakeups(parsed: dict, threshold_us: float) -> tuple[int, int]:
+    """(late, total) wake-ups of a :func:`parse_cyclictest` histogram: later than
+    ``threshold_us`` [us], the histogram's overflows counted late."""
+    hist, overflow = parsed['hist'], parsed.get('Histogram Overflows', 0)
+    late = sum(c for us, c in hist.items() if us > threshold_us) + overflow
+    return late, sum(hist.values()) + overflow
+
+
 def run_cyclictest(samples: int) -> dict:
     path, why = ensure_cyclictest()
     if path is None:
@@ -452,7 +460,7 @@ def run_cyclictest(samples: int) -> dict:
         return {'skipped': f'cyclictest failed (rc {proc.returncode}): {err.strip()[-300:]}'}
     p = parse_cyclictest(out)
     hist, overflow = p['hist'], p.get('Histogram Overflows', 0)
-    n = sum(hist.values()) + overflow
+    late, n = late_wakeups(p, PERIOD * 0.5e6)
     lat = {}
     if hist:
         # Percentiles from the 1 us histogram (nearest rank); overflow bins sit at H.
@@ -465,7 +473,6 @@ def run_cyclictest(samples: int) -> dict:
                     val = float(k)
                     break
             lat[f'p{q:g}'] = val * 1e-3
-        late = sum(c for k, c in hist.items() if k > PERIOD * 0.5e6) + overflow
     else:
         lat.update({f'p{q:g}': math.nan for q in QUANTILES})
         late = None

@@ -304,6 +304,13 @@ def stream_rows(rec: dict[str, Any]) -> list[Row]:
     m, b = stat(get(ours, 'late')), stat(get(timer, 'late'))
     rows.append(Row('stream', 'stream samples late by > T/2', m, 'rclpy create_timer', b,
                     over(m, b)))
+    # The floor under the CPU rows of bench_cpu, in the same make bench run: what a process
+    # that does nothing but publish one JointState every 2 ms costs, against a C loop that
+    # only wakes up every 2 ms.
+    m, b = stat(get(ours, 'cpu_pct')), stat(get(cyc, 'cpu_pct'))
+    rows.append(Row('stream', 'CPU of a bare stream: only a JointState published every 2 ms '
+                              '[% of a core]', m, 'cyclictest: only wakes every 2 ms', b,
+                    over(m, b), note="the floor under the compensator's CPU row"))
     return rows
 
 

@@ -220,6 +220,9 @@ def test_pairs_and_stream_rows(table: dict[str, Any]) -> None:
     assert p50.measured.median == 0.09 and p50.baseline.median == 0.07
     assert p50.ratio == pytest.approx(0.09 / 0.07) and p50.met is True
     assert find(table, 'stream samples late').ratio == pytest.approx(12 / 300)
+    floor = find(table, 'CPU of a bare stream')
+    assert floor.measured.median == 9.0 and floor.baseline.median == 1.0
+    assert floor.ratio == pytest.approx(9.0) and floor.met is None
 
 
 def test_other_benches_give_their_headline_against_their_baseline(
@@ -243,7 +246,7 @@ def test_a_missing_bench_gives_not_run(tmp_path: Path) -> None:
                                                'RESULT {"published": 5000}\n')
     rows = summary.summarize(summary.read_all(tmp_path))
     missing = [r for r in rows if r.bench in ('cdr', 'stream')]
-    assert len(missing) == 4
+    assert len(missing) == 5            # cdr 1, stream 4
     for row in missing:
         assert row.status == 'not run' and summary.cells(row)[2] == 'not run'
         assert summary.cells(row)[5] == 'not run'
@@ -294,3 +297,18 @@ def test_main_prints_one_table_and_the_json_line(tmp_path: Path,
     cdr = next(r for r in out['rows'] if r['bench'] == 'cdr')
     assert cdr['ratio'] == pytest.approx(80.0) and cdr['met'] is True
     assert {r['status'] for r in out['rows']} == {'ok', 'not run'}
+
+
+def test_cyclictest_late_wakeups_count_the_overflows_late() -> None:
+    """bench_stream and bench_pairs count cyclictest's late wake-ups with one helper."""
+    path = ROOT / 'bench' / 'bench_stream.py'
+    spec = importlib.util.spec_from_file_location('bench_stream', path)
+    assert spec is not None and spec.loader is not None
+    stream_bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(stream_bench)
+    out = ('# /dev/cpu_dma_latency set to 0us\n000050 90\n000999 3\n001000 2\n001001 4\n'
+           '# Total: 000000099\n# Histogram Overflows: 00001\n')
+    parsed = stream_bench.parse_cyclictest(out)
+    assert parsed['hist'] == {50: 90, 999: 3, 1000: 2, 1001: 4}
+    assert stream_bench.late_wakeups(parsed, 1000.0) == (5, 100)     # 4 + 1 overflow
+    assert stream_bench.late_wakeups({'hist': {}}, 1000.0) == (0, 0)

@@ -45,6 +45,12 @@ DRIVE = '/servo_sim: drive'
 #: Deep and reliable: the probe must not lose a sample of a 2 ms stream.
 RECORD_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
 ERROR = 2
+#: The compensator's watchdog patience [s] when the robot is this test process's
+#: FakeRobot (``start_cell(..., r0=None)``): that busy process can pause its 100 Hz
+#: joint_states for more than the default 0.1 s, and a stream the watchdog ends would
+#: end the test before it measured anything. The watchdog's own tests
+#: (tests/faults/test_peer_loss.py) set theirs.
+FAKE_ROBOT_FEEDBACK_TIMEOUT = 1.0
 
 
 @dataclass
@@ -191,16 +197,19 @@ def start_cell(launch: Callable[..., Process], probe: Probe, r0: Sequence[float]
     """A servo process at rest on ``r0`` (None: no servo) and a compensator process.
 
     Both are started at once (their start-up is the slow part); returns once the
-    probe hears the servo and both processes' endpoints are discovered.
+    probe hears the servo and both processes' endpoints are discovered. Without a
+    servo the robot is the test's FakeRobot, and the compensator's
+    ``feedback_timeout`` defaults to :data:`FAKE_ROBOT_FEEDBACK_TIMEOUT`.
     """
     servo_proc = None
     if r0 is not None:
         servo_proc = launch('servo_sim', {'joint_names': list(names),
                                           'initial_positions': [float(v) for v in r0],
                                           **(servo or {})})
+    patience = {'feedback_timeout': FAKE_ROBOT_FEEDBACK_TIMEOUT} if r0 is None else {}
     comp = launch('ff_compensator', {'start_delay': 0.1,
                                      'wait_for_subscribers': 1 if r0 is None else 2,
-                                     **(compensator or {})})
+                                     **patience, **(compensator or {})})
     node = probe.node
     procs = [p for p in (servo_proc, comp) if p is not None]
     need_cmd_subs = 1 if r0 is None else 2          # the probe (and the servo)

@@ -26,10 +26,8 @@ before, at the peak (VmHWM) and afterwards.
   otherwise: a node that holds its executor for 100 ms fails whatever the
   machine does).
 
-The compensator runs with ``feedback_timeout`` 1 s: the robot here is the test
-process's FakeRobot (100 Hz), which that busy process can pause for more than
-the default 0.1 s, and a stream ended by the watchdog (tests/faults/test_peer_loss.py
-tests it) would end this test before it measured anything.
+The robot here is the test process's FakeRobot (100 Hz), so ``start_cell`` gives
+the compensator ``feedback_timeout`` 1 s (``cell.FAKE_ROBOT_FEEDBACK_TIMEOUT``).
 """
 
 from __future__ import annotations
@@ -138,8 +136,7 @@ def _run(launch, probe, tmp_path):
     data = joint_trajectory_cdr(r)
     build = time.perf_counter() - t
     FakeRobot(probe.node, positions=r[0])
-    _, comp = start_cell(launch, probe, None, compensator={'max_samples': 2_000_000,
-                                                           'feedback_timeout': 1.0})
+    _, comp = start_cell(launch, probe, None, compensator={'max_samples': 2_000_000})
     # A second participant for the service calls, so that the probe's own (which sends
     # the 40 MB) is not what delays them (it is not: the latency is the same from both).
     caller_graph = Graph()

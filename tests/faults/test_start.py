@@ -81,10 +81,7 @@ def test_start_far_from_r0_with_approach_streams_within_w_max(launch, probe):
 def test_rejection_then_start_service_streams_nothing(launch, probe):
     r = ramp_trajectory(300)
     FakeRobot(probe.node, positions=r[0])
-    # feedback_timeout 1 s: the robot is this busy test process's 100 Hz FakeRobot, which
-    # can pause for over 0.1 s; the watchdog (test_peer_loss) would then cut the stream.
-    start_cell(launch, probe, None, compensator={'start': 'on_service',
-                                                 'feedback_timeout': 1.0})
+    start_cell(launch, probe, None, compensator={'start': 'on_service'})
     t0 = time.monotonic()
     probe.taught.publish(trajectory_msg(r))
     probe.wait_status(SELECTION, lambda s: s.level == 0 and s.message.startswith('mu ='), 20,
