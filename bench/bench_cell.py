@@ -143,6 +143,7 @@ ROOT = Path(__file__).resolve().parents[1]
 for _pkg in ('ff_common', 'ff_compensator', 'trajectory_planner', 'ff_bringup'):
     sys.path.insert(0, str(ROOT / 'src' / _pkg))
 
+from probe import ProbeNode
 from ff_bringup.pipeline import executable, foreign_pipeline, ros_args
 from ff_common.taught import TaughtData
 
@@ -267,23 +268,18 @@ def log_split(events: list[tuple[int, str]], source: str, sent_ns: int,
 
 # -- this process's node ----------------------------------------------------------------
 
-class Bench:
+class Bench(ProbeNode):
     """MoveIt (action client), the robot (joint_states), the forward controller
     (command subscriber), the planner (taught_data) and a /diagnostics reader."""
 
     def __init__(self) -> None:
-        import rclpy
         from control_msgs.action import FollowJointTrajectory
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.action import ActionClient
-        from rclpy.executors import SingleThreadedExecutor
         from std_srvs.srv import Trigger
 
-        self.rclpy, self.Trigger = rclpy, Trigger
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context,
-                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('bench_cell', context=self.context)
+        self.Trigger = Trigger
+        super().__init__('bench_cell')
         self.client = ActionClient(self.node, FollowJointTrajectory, ACTION)
         self.stop_client = self.node.create_client(Trigger, '/ff_compensator/stop')
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
@@ -298,17 +294,7 @@ class Bench:
         self.first_ns = self.first_wall_ns = 0
         self.last_command = 0.0
         self.diag: dict[str, tuple[float, dict[str, str]]] = {}
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        try:
-            while self.context.ok():
-                self.executor.spin_once(timeout_sec=0.05)
-        except Exception:  # the context shut down underneath
-            pass
+        self.start_spinning()
 
     # the robot, the forward controller and the planner of part 1
     def robot_at(self, taught: TaughtData) -> None:
@@ -478,12 +464,6 @@ class Bench:
         return {'result': GOAL_STATUS.get(int(answer.status), str(answer.status)),
                 'error_code': error_code_name(code), 'error_string': answer.result.error_string,
                 'goal_s': time.monotonic() - t0}
-
-    def close(self) -> None:
-        self.executor.remove_node(self.node)
-        self.node.destroy_node()
-        self.rclpy.try_shutdown(context=self.context)
-        self._thread.join(2.0)
 
 
 # -- part 1 -----------------------------------------------------------------------------

@@ -108,6 +108,7 @@ ROOT = Path(__file__).resolve().parents[1]
 for _pkg in ('ff_common', 'ff_compensator', 'trajectory_planner', 'ff_bringup'):
     sys.path.insert(0, str(ROOT / 'src' / _pkg))
 
+from probe import ProbeNode
 from ff_bringup.pipeline import executable, fresh_domain_env, ros_args
 from ff_common.taught import TaughtData
 
@@ -160,36 +161,20 @@ def threads(pid: int) -> dict[int, float]:
     return out
 
 
-class Harness:
+class Harness(ProbeNode):
     """The planner stand-in and /diagnostics listener on one run's domain."""
 
     def __init__(self, domain: int) -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
         from trajectory_msgs.msg import JointTrajectory
         from ff_compensator.node import TOPIC_QOS
 
-        self.rclpy = rclpy
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain,
-                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('bench_cpu', context=self.context)
+        super().__init__('bench_cpu', domain)
         self.taught_pub = self.node.create_publisher(JointTrajectory, TRAJECTORY_TOPIC,
                                                      TOPIC_QOS)
         self.status: dict[str, dict[str, str]] = {}
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        try:
-            while self.context.ok():
-                self.executor.spin_once(timeout_sec=0.05)
-        except Exception:  # the context shut down underneath
-            pass
+        self.start_spinning()
 
     def _on_diag(self, msg: Any) -> None:
         for status in msg.status:
@@ -213,11 +198,6 @@ class Harness:
     def stream(self) -> dict[str, str]:
         return self.status.get('/ff_compensator: stream', {})
 
-    def close(self) -> None:
-        self.executor.remove_node(self.node)
-        self.node.destroy_node()
-        self.rclpy.try_shutdown(context=self.context)
-        self._thread.join(2.0)
 
 
 #: The module whose ``main`` each installed executable runs (for ``--profile``).

@@ -82,6 +82,7 @@ ROOT = Path(__file__).resolve().parents[1]
 for _pkg in ('ff_common', 'ff_compensator', 'servo_sim', 'ff_bringup'):
     sys.path.insert(0, str(ROOT / 'src' / _pkg))
 
+from probe import ProbeNode
 from ff_bringup.pipeline import (LOCKSTEP_COMMAND_TIMEOUT, SIM_FEEDBACK_TIMEOUT, executable,
                                  foreign_pipeline, ros_args)
 from ff_common.cdr import encode_joint_trajectory
@@ -125,23 +126,18 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
-class Harness:
+class Harness(ProbeNode):
     """This process's node: the taught_data publishers, ~/start clients, /diagnostics."""
 
     def __init__(self, k: int) -> None:
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
         from std_srvs.srv import Trigger
         from trajectory_msgs.msg import JointTrajectory
 
         from ff_compensator.node import TAUGHT_QOS
 
-        self.rclpy, self.Trigger = rclpy, Trigger
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context,
-                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('bench_pairs', context=self.context)
+        self.Trigger = Trigger
+        super().__init__('bench_pairs')
         self.ns = [f'/pair{i + 1}' for i in range(k)]
         self.taught = [self.node.create_publisher(JointTrajectory, f'{ns}/taught_data',
                                                   TAUGHT_QOS) for ns in self.ns]
@@ -150,17 +146,7 @@ class Harness:
         self.lock = threading.Lock()
         self.status: dict[str, tuple[str, dict[str, str]]] = {}
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 100)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        try:
-            while self.context.ok():
-                self.executor.spin_once(timeout_sec=0.05)
-        except Exception:  # the context shut down underneath
-            pass
+        self.start_spinning()
 
     def _on_diag(self, msg: Any) -> None:
         with self.lock:
@@ -231,11 +217,6 @@ class Harness:
                 return False
         return True
 
-    def close(self) -> None:
-        self.executor.remove_node(self.node)
-        self.node.destroy_node()
-        self.rclpy.try_shutdown(context=self.context)
-        self._thread.join(2.0)
 
 
 def start_pair(i: int, r0: list[float], env: dict[str, str], logs: Path

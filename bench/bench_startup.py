@@ -74,6 +74,7 @@ ROOT = Path(__file__).resolve().parents[1]
 for _pkg in ('ff_common', 'ff_compensator', 'trajectory_planner', 'ff_bringup'):
     sys.path.insert(0, str(ROOT / 'src' / _pkg))
 
+from probe import ProbeNode
 from ff_bringup.pipeline import executable, fresh_domain_env, ros_args
 from ff_common.taught import TaughtData
 
@@ -118,23 +119,18 @@ def reference_trajectory() -> TaughtData:
     return plan(load_scenario(default_scenario_path())).taught
 
 
-class Harness:
+class Harness(ProbeNode):
     """This process's node: planner publisher, fake robot, first-sample probe."""
 
     def __init__(self) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
         from std_srvs.srv import Trigger
         from trajectory_msgs.msg import JointTrajectory
         from trajectory_planner.node import LATCHED_QOS
 
-        self.rclpy, self.JointState, self.Trigger = rclpy, JointState, Trigger
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context,
-                   signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.node = rclpy.create_node('bench_startup', context=self.context)
+        self.JointState, self.Trigger = JointState, Trigger
+        super().__init__('bench_startup')
         self.taught_pub = self.node.create_publisher(JointTrajectory, 'taught_data', LATCHED_QOS)
         self.transport_pub = self.node.create_publisher(JointTrajectory, TRANSPORT_TOPIC,
                                                         LATCHED_QOS)
@@ -153,17 +149,7 @@ class Harness:
         self.first_stamp_ns = 0
         self.last_sample = 0.0
         self.samples = 0
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-    def _spin(self) -> None:
-        try:
-            while self.context.ok():
-                self.executor.spin_once(timeout_sec=0.05)
-        except Exception:  # the context shut down underneath
-            pass
+        self.start_spinning()
 
     def _tick(self) -> None:
         if self.names:
@@ -223,11 +209,6 @@ class Harness:
             time.sleep(0.05)
         time.sleep(0.2)                 # the stream thread has ended: busy() is false
 
-    def close(self) -> None:
-        self.executor.remove_node(self.node)
-        self.node.destroy_node()
-        self.rclpy.try_shutdown(context=self.context)
-        self._thread.join(2.0)
 
 
 def start_compensator(env: dict[str, str], log: Path) -> subprocess.Popen[bytes]:
