@@ -63,6 +63,13 @@ Modes, alternating in one run (``--repeat`` times each, default 3):
   shows what reading ``joint_states`` on demand
   (``ff_common.ros.PolledSubscription``) saves, in the same run.
 
+* **floor** (unless ``--no-floor``): as default, but a stand-in runs in place
+  of servo_sim (:func:`child_echo`): it answers every command as the lockstep
+  drive does, joint_states then control_input with the command's stamp, from
+  preallocated messages on the EventsExecutor, with no model at all (y = u,
+  w = 0). Its CPU is the servo row's floor, in the same run: what any Python
+  node costs here that answers 500 commands a second with two messages.
+
 Every run has a fresh ROS_DOMAIN_ID and localhost-only discovery; every
 process is stopped (SIGINT, the recorder first) before the next run starts.
 
@@ -121,6 +128,9 @@ STREAMS = ('/modified_taught_data', '/joint_states', '/control_input')
 #: The compensator's trajectory input that honours header.stamp (a JTC's ~/joint_trajectory).
 TRAJECTORY_TOPIC = '/ff_compensator/joint_trajectory'
 MODES = ('single', 'default')
+#: As default, with a stand-in in place of servo_sim that only answers (no model): the
+#: servo row's floor, measured in the same run.
+FLOOR_MODE = 'floor'
 #: The last commit whose compensator took joint_states in an executor callback.
 BASELINE_COMMIT = 'e1c95be'
 BASELINE_MODE = 'callbacks'
@@ -224,11 +234,12 @@ def baseline_overlay(commit: str, work: Path) -> Path | None:
 
 
 def start(env: dict[str, str], logs: Path, taught: TaughtData, bag: Path,
-          cprofile: bool = False, overlay: Path | None = None
+          cprofile: bool = False, overlay: Path | None = None, floor: bool = False
           ) -> dict[str, subprocess.Popen[bytes]]:
     """servo_sim, recorder, compensator (subscribers first), as pipeline.py starts them
     (with ``cprofile``: their ``main`` under :func:`profiled_main` instead; with
-    ``overlay``: the compensator's package from there, see :func:`baseline_overlay`)."""
+    ``overlay``: the compensator's package from there, see :func:`baseline_overlay`;
+    with ``floor``: :func:`child_echo` in place of servo_sim)."""
     specs = [
         ('servo_sim', 'servo_sim', 'node',
          {'mode': 'lockstep', 'joint_names': list(taught.joint_names),
@@ -242,6 +253,8 @@ def start(env: dict[str, str], logs: Path, taught: TaughtData, bag: Path,
     for name, package, exe, params in specs:
         cmd = ([sys.executable, __file__, '--child-profile', str(logs / f'{name}.prof'),
                 MAIN_MODULES[name], '--'] if cprofile else [executable(package, exe)])
+        if floor and name == 'servo_sim':
+            cmd = [sys.executable, __file__, '--child-echo']
         own = env
         if overlay is not None and name == 'ff_compensator':
             own = {**env, 'PYTHONPATH': os.pathsep.join(
@@ -335,7 +348,7 @@ def run_once(mode: str, taught: TaughtData, work: Path, profile: Path | None = N
     logs = Path(tempfile.mkdtemp(prefix=f'{mode}_', dir=work))
     harness = Harness(int(env['ROS_DOMAIN_ID']))
     procs = start(env, logs, taught, logs / 'bag', cprofile,
-                  overlay if mode == BASELINE_MODE else None)
+                  overlay if mode == BASELINE_MODE else None, floor=mode == FLOOR_MODE)
     try:
         harness.wait_ready(procs)
         stamp_ns = time.time_ns() + int(LEAD_S * 1e9)
@@ -429,10 +442,64 @@ def print_table(runs: list[dict[str, Any]], seconds: float, repeat: int) -> dict
             cells.append(f'{m}: main {parts[0]:5.2f}, busiest other {parts[1]:5.2f}, rest '
                          f'{parts[2]:5.2f}')
         print(f"  {node:<15} {'   '.join(cells)}")
+    floor = [r['cpu_pct']['servo_sim'] for r in runs if r['mode'] == FLOOR_MODE]
+    if floor:
+        per = summary(floor)
+        ratio = figures['servo_sim']['default']['median'] / per['median']
+        figures['servo_sim'].update({FLOOR_MODE: per, 'ratio_floor': ratio})
+        print(f"\nservo floor: a stand-in that only answers each command (two publishes, "
+              f"EventsExecutor, no model) in place of servo_sim, same run: "
+              f"{per['median']:.2f} [{per['min']:.2f}-{per['max']:.2f}] %; servo_sim "
+              f"(default) / floor = {ratio:.2f}")
     late = {m: [r['late'] for r in runs if r['mode'] == m] for m in modes}
     print(f"\nlate samples (> T/2) of {runs[0]['total']} per run: "
           + '; '.join(f'{m} {v}' for m, v in late.items()))
     return figures
+
+
+def child_echo(argv: list[str]) -> None:
+    """The servo row's floor, run in place of servo_sim: it answers every command as
+    servo_sim's lockstep drive does (joint_states, then control_input, same stamp, two
+    publishes of preallocated messages) with no model: y = u, w = 0. At rest it
+    broadcasts joint_states (from ``--ros-args -p joint_names:=...
+    -p initial_positions:=...``) at 10 Hz until the first command. Spun by
+    :func:`ff_common.ros.spin_node`, as servo_sim is (the EventsExecutor, the same
+    SIGINT handling)."""
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from ff_common.ros import spin_node
+
+    def make() -> Any:
+        node = rclpy.create_node('servo_sim',
+                                 automatically_declare_parameters_from_overrides=True)
+        names = list(node.get_parameter('joint_names').value)
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+        state_pub = node.create_publisher(JointState, 'joint_states', qos)
+        input_pub = node.create_publisher(JointState, 'control_input', qos)
+        state, w = JointState(name=names), JointState(name=names)
+        state.position = list(node.get_parameter('initial_positions').value)
+        state.velocity = w.velocity = [0.0] * len(names)
+
+        def at_rest() -> None:
+            state.header.stamp = node.get_clock().now().to_msg()
+            state_pub.publish(state)
+
+        timer = node.create_timer(0.1, at_rest)
+
+        def on_command(msg: Any) -> None:
+            timer.cancel()
+            state.header.stamp = w.header.stamp = msg.header.stamp
+            state.position = msg.position
+            state_pub.publish(state)
+            input_pub.publish(w)
+
+        node.create_subscription(JointState, 'modified_taught_data', on_command, qos)
+        return node
+
+    spin_node(make, args=['bench_cpu_echo', *argv])
 
 
 def profiled_main(out: str, module: str, argv: list[str]) -> None:
@@ -511,11 +578,16 @@ def main() -> int:
     parser.add_argument('--baseline-commit', default=BASELINE_COMMIT,
                         help='the compensator node.py of this commit is the callbacks mode '
                              "('' to skip that mode)")
+    parser.add_argument('--no-floor', dest='floor', action='store_false',
+                        help='skip the floor mode (a no-model servo stand-in)')
     parser.add_argument('--child-profile', nargs=2, metavar=('OUT', 'MODULE'),
                         help=argparse.SUPPRESS)
     argv = sys.argv[1:]
     if argv[:1] == ['--child-profile']:     # a node process of --profile
         profiled_main(argv[1], argv[2], argv[4:])
+        return 0
+    if argv[:1] == ['--child-echo']:        # the servo stand-in of the floor mode
+        child_echo(argv[1:])
         return 0
     args = parser.parse_args()
     if args.seconds < 3.0:
@@ -525,7 +597,8 @@ def main() -> int:
     runs = []
     retries = 0
     overlay = baseline_overlay(args.baseline_commit, work) if args.baseline_commit else None
-    modes = (*MODES, BASELINE_MODE) if overlay is not None else MODES
+    modes = (*MODES, *([BASELINE_MODE] if overlay is not None else []),
+             *([FLOOR_MODE] if args.floor else []))
     for i in range(args.repeat):
         for mode in modes:
             for attempt in range(3):

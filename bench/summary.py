@@ -239,6 +239,11 @@ def cpu_rows(rec: dict[str, Any]) -> list[Row]:
         rows.append(Row('cpu', f'{label} [% of a core]', measured, 'FF_EXECUTOR=single', single,
                         over(measured, single), False, f'<= {CPU_PCT[node]:g} %',
                         at_most(measured, CPU_PCT[node]), note))
+        floor = stat(get(fig, 'floor'))
+        if floor is not None and node == 'servo_sim':    # only the servo is replaced
+            rows.append(Row('cpu', f'{label}, against a no-model stand-in [% of a core]',
+                            measured, 'stand-in: answers each command, no model', floor,
+                            over(measured, floor), note="the floor under the servo's row"))
         callbacks = stat(get(fig, 'callbacks'))
         if callbacks is not None and node == 'ff_compensator':  # only its node.py differs
             commit = get(rec, 'baseline_commit') or 'older'

@@ -207,6 +207,17 @@ def test_cpu_callbacks_mode_gives_one_more_compensator_row(tmp_path: Path) -> No
     assert extra.target == '' and summary.cells(extra)[5] == '-'
 
 
+def test_cpu_floor_mode_gives_one_more_servo_row(tmp_path: Path) -> None:
+    data = records()
+    data['bench_cpu']['figures']['servo_sim']['floor'] = summ(8.0, 9.0, 10.0)
+    write(tmp_path, 'bench_cpu', data['bench_cpu'])
+    rows = [r for r in summary.summarize(summary.read_all(tmp_path)) if r.bench == 'cpu']
+    assert len(rows) == 4
+    extra = find({r.figure: r for r in rows}, 'servo simulator CPU, 6 joints, against')
+    assert extra.measured.median == 12.0 and extra.baseline.median == 9.0
+    assert extra.ratio == pytest.approx(12.0 / 9.0) and extra.met is None
+
+
 def test_pairs_and_stream_rows(table: dict[str, Any]) -> None:
     best = find(table, 'pairs on 2 cores')
     assert best.measured.median == 6 and best.met is True
