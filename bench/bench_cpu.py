@@ -209,7 +209,6 @@ class Harness(ProbeNode):
         return self.status.get('/ff_compensator: stream', {})
 
 
-
 #: The module whose ``main`` each installed executable runs (for ``--profile``).
 MAIN_MODULES = {'servo_sim': 'servo_sim.node', 'recorder': 'ff_bringup.record',
                 'ff_compensator': 'ff_compensator.node'}

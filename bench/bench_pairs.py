@@ -218,7 +218,6 @@ class Harness(ProbeNode):
         return True
 
 
-
 def start_pair(i: int, r0: list[float], env: dict[str, str], logs: Path
                ) -> list[tuple[str, subprocess.Popen[bytes]]]:
     ns = {'__ns': f'/pair{i + 1}'}

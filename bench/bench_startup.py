@@ -210,7 +210,6 @@ class Harness(ProbeNode):
         time.sleep(0.2)                 # the stream thread has ended: busy() is false
 
 
-
 def start_compensator(env: dict[str, str], log: Path) -> subprocess.Popen[bytes]:
     params = {'start_delay': 0.0, 'wait_for_subscribers': 0, 'w_max': 0.7,
               'max_samples': 300_000}

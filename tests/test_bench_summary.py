@@ -196,24 +196,27 @@ def test_cdr_cpu_and_recorder_rows(table: dict[str, Any]) -> None:
     assert alone.baseline_what == 'per-message recorder 42c0dd1'
 
 
-def test_cpu_callbacks_mode_gives_one_more_compensator_row(tmp_path: Path) -> None:
+def _cpu_rows_with(tmp_path: Path, node: str, mode: str, *runs: float) -> dict[str, Any]:
+    """bench_cpu's summary rows (by figure) when its record also has ``mode`` for ``node``:
+    the three rows of every run and the one that mode adds."""
     data = records()
-    data['bench_cpu']['figures']['ff_compensator']['callbacks'] = summ(7.0, 7.5, 8.0)
+    data['bench_cpu']['figures'][node][mode] = summ(*runs)
     write(tmp_path, 'bench_cpu', data['bench_cpu'])
     rows = [r for r in summary.summarize(summary.read_all(tmp_path)) if r.bench == 'cpu']
     assert len(rows) == 4
-    extra = find({r.figure: r for r in rows}, 'compensator CPU, streaming 6 joints, against')
+    return {r.figure: r for r in rows}
+
+
+def test_cpu_callbacks_mode_gives_one_more_compensator_row(tmp_path: Path) -> None:
+    rows = _cpu_rows_with(tmp_path, 'ff_compensator', 'callbacks', 7.0, 7.5, 8.0)
+    extra = find(rows, 'compensator CPU, streaming 6 joints, against')
     assert extra.baseline.median == 7.5 and extra.ratio == pytest.approx(3.5 / 7.5)
     assert extra.target == '' and summary.cells(extra)[5] == '-'
 
 
 def test_cpu_floor_mode_gives_one_more_servo_row(tmp_path: Path) -> None:
-    data = records()
-    data['bench_cpu']['figures']['servo_sim']['floor'] = summ(8.0, 9.0, 10.0)
-    write(tmp_path, 'bench_cpu', data['bench_cpu'])
-    rows = [r for r in summary.summarize(summary.read_all(tmp_path)) if r.bench == 'cpu']
-    assert len(rows) == 4
-    extra = find({r.figure: r for r in rows}, 'servo simulator CPU, 6 joints, against')
+    rows = _cpu_rows_with(tmp_path, 'servo_sim', 'floor', 8.0, 9.0, 10.0)
+    extra = find(rows, 'servo simulator CPU, 6 joints, against')
     assert extra.measured.median == 12.0 and extra.baseline.median == 9.0
     assert extra.ratio == pytest.approx(12.0 / 9.0) and extra.met is None
 
