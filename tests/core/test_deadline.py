@@ -8,7 +8,7 @@ import sys
 import threading
 
 import pytest
-from ff_common.deadline import DeadlineStreamer, PeriodicThread, fine_timer_slack, sleep_until
+from ff_common.deadline import DeadlineStreamer, fine_timer_slack, sleep_until
 
 T_NS = 2_000_000
 T = 2e-3
@@ -211,43 +211,3 @@ def test_running_from_start_until_the_thread_and_on_done_have_ended(monkeypatch)
     release.set()
     assert streamer.join(5.0)
     assert not streamer.running
-
-
-# -- PeriodicThread: the compensator's feedback poll, off the executor -------------------
-def test_periodic_thread_ticks_until_stopped_and_survives_a_bad_tick():
-    ticks, errors = [], []
-    three = threading.Event()
-
-    def tick():
-        ticks.append(threading.current_thread().name)
-        if len(ticks) == 1:
-            raise RuntimeError('first tick fails')
-        if len(ticks) >= 3:
-            three.set()
-
-    poll = PeriodicThread(0.001, tick, name='poll_test', on_error=errors.append)
-    poll.start()
-    assert three.wait(5.0)
-    poll.stop()
-    assert not poll.running
-    after = len(ticks)
-    assert [str(e) for e in errors] == ['first tick fails']   # reported, and the ticks went on
-    assert set(ticks) == {'poll_test'}
-    threading.Event().wait(0.01)
-    assert len(ticks) == after                                   # no tick after stop()
-
-
-def test_periodic_thread_stopped_from_its_own_tick_ends_without_a_deadlock():
-    holder: list[PeriodicThread] = []
-    poll = PeriodicThread(0.001, lambda: holder[0].stop(), name='self_stop', on_error=print)
-    holder.append(poll)
-    poll.start()
-    poll._thread.join(5.0)
-    assert not poll.running
-    poll.stop()                     # idempotent, also once ended
-
-
-@pytest.mark.parametrize('period', [0.0, -1.0, float('nan'), float('inf')])
-def test_periodic_thread_bad_period_names_it(period):
-    with pytest.raises(ValueError, match=r'period must be a finite number > 0 s, got'):
-        PeriodicThread(period, lambda: None, name='bad', on_error=print)

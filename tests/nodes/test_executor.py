@@ -147,30 +147,6 @@ def test_canary_events_executor_busy_loops_on_an_awaiting_task(context):
     assert spins > 1000 and cpu > 0.3 * wall, (spins, cpu, wall)
 
 
-def test_compensator_reads_feedback_on_its_poll_thread_without_any_executor(context):
-    """The feedback poll (and its half of the watchdog) is a thread of its own, not an
-    executor timer (issue 12: a SingleThreadedExecutor wake-up costs about 1 ms of CPU
-    here, 50 a second 5 % of a core). Nothing spins here, yet the feedback arrives."""
-    from ff_compensator.node import FEEDBACK_POLL, CompensatorNode
-
-    node = CompensatorNode(context=context)
-    probe = rclpy.create_node('poll_probe', context=context)
-    try:
-        assert [t.timer_period_ns for t in node.timers] == [1_000_000_000]   # diagnostics
-        assert node._poll.running and node._poll.period == FEEDBACK_POLL
-        pub = probe.create_publisher(JointState, 'joint_states', QOS)
-        wait_for(lambda: pub.get_subscription_count() >= 1, what='joint_states matched')
-        deadline = time.monotonic() + 10.0
-        while node.feedback.unknown(['joint1']) and time.monotonic() < deadline:
-            pub.publish(JointState(name=['joint1'], position=[0.25]))
-            time.sleep(0.01)
-        np.testing.assert_array_equal(node.feedback.last(['joint1']), [0.25])
-    finally:
-        probe.destroy_node()
-        node.destroy_node()
-    assert not node._poll.running
-
-
 def test_servo_lockstep_under_the_events_executor_equals_simulate(context):
     from rclpy.experimental import EventsExecutor
     from servo_sim.node import ServoSimNode

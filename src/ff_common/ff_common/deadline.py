@@ -25,8 +25,7 @@ The compensator streams its precomputed commands with it, and the servo
 simulator's wall-clock mode runs the drive's own 2 ms clock on it.
 :func:`sleep_until` is the one absolute-deadline sleep of the pipeline: the
 streamer and the bag replay both use it, from threads that first ask Linux for
-a fine timer slack (:func:`fine_timer_slack`). :class:`PeriodicThread` runs
-low-rate housekeeping (the compensator's feedback poll) off the executor.
+a fine timer slack (:func:`fine_timer_slack`).
 """
 
 from __future__ import annotations
@@ -41,8 +40,8 @@ from typing import Literal, get_args
 
 import numpy as np
 
-__all__ = ['StallPolicy', 'STALL_POLICIES', 'StreamStats', 'DeadlineStreamer', 'PeriodicThread',
-           'sleep_until', 'fine_timer_slack']
+__all__ = ['StallPolicy', 'STALL_POLICIES', 'StreamStats', 'DeadlineStreamer', 'sleep_until',
+           'fine_timer_slack']
 
 StallPolicy = Literal['shift', 'catch_up', 'abort']
 STALL_POLICIES: tuple[StallPolicy, ...] = get_args(StallPolicy)
@@ -391,74 +390,3 @@ class DeadlineStreamer:
         stats.worst = max(stats.worst, lateness)
         if lateness > stats.late_threshold:
             stats.late += 1
-
-
-class PeriodicThread:
-    """Call ``tick()`` about every ``period`` on a daemon thread of its own.
-
-    For low-rate work that must neither wait for nor cost an executor wake-up:
-    rclpy's SingleThreadedExecutor spends about 1 ms of CPU in Python per
-    wake-up of a timer on this project's VM, a thread's timed wait about
-    60 us. Between two ticks the thread waits ``period`` after the previous
-    tick ended; a tick that overran, or a stalled process, delays the next one
-    but never bunches ticks.
-
-    Parameters
-    ----------
-    period : float
-        Wait between two ticks [s] (finite, > 0).
-    tick : callable
-        ``tick()``, called from the thread. An exception it raises goes to
-        ``on_error`` and the ticks go on.
-    name : str
-        The thread's name (``top -H``, ``/proc/<pid>/task``).
-    on_error : callable
-        ``on_error(exc)``, called from the thread with an exception of
-        ``tick``. It must not raise.
-
-    Examples
-    --------
-    >>> ticks = threading.Semaphore(0)
-    >>> poll = PeriodicThread(0.001, ticks.release, name='example', on_error=print)
-    >>> poll.start(); ticks.acquire(timeout=5.0)
-    True
-    >>> poll.stop(); poll.running
-    False
-    """
-
-    def __init__(self, period: float, tick: Callable[[], None], *, name: str,
-                 on_error: Callable[[Exception], None]) -> None:
-        if not (np.isfinite(period) and period > 0):
-            msg = f'period must be a finite number > 0 s, got {period!r}'
-            raise ValueError(msg)
-        self.period = float(period)
-        self._tick = tick
-        self._on_error = on_error
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
-
-    def start(self) -> None:
-        """Start ticking (once)."""
-        self._thread.start()
-
-    def stop(self, timeout: float = 1.0) -> None:
-        """Stop ticking and wait up to ``timeout`` [s] for a running tick to end.
-
-        Idempotent; from the thread itself (a tick that stops its own poll)
-        it does not wait.
-        """
-        self._stop.set()
-        if self._thread.ident is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout)
-
-    @property
-    def running(self) -> bool:
-        """True while the thread runs."""
-        return self._thread.is_alive()
-
-    def _run(self) -> None:
-        while not self._stop.wait(self.period):
-            try:
-                self._tick()
-            except Exception as exc:  # a watchdog must outlive one bad tick
-                self._on_error(exc)

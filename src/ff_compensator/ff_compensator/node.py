@@ -74,7 +74,7 @@ from typing import Any
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from ff_common.deadline import DeadlineStreamer, PeriodicThread, StreamStats
+from ff_common.deadline import DeadlineStreamer, StreamStats
 from ff_common.cdr import encode_joint_trajectory
 from ff_common.ros import (ExecutorCalls, changed_values, declare_config, diagnostic_array,
                            PolledSubscription, log_at, read_config_values, spin_node)
@@ -124,9 +124,7 @@ TOPIC_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 #: state is lost between two reads even when several publishers share the topic.
 FEEDBACK_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT,
                           durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
-#: The feedback poll thread reads joint_states (and runs its half of the watchdog) this
-#: often [s]. A thread of its own, not an executor timer: a wake-up of the
-#: SingleThreadedExecutor costs about 1 ms of CPU here, 50 of them a second 5 % of a core.
+#: The executor reads joint_states (and runs its half of the watchdog) this often [s].
 FEEDBACK_POLL = 0.02
 
 #: The watchdog looks at the feedback every this many samples (20 ms at 2 ms).
@@ -276,9 +274,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         # No executor callback per message: at 500 Hz the wake-ups would be most of the
         # node's CPU, and a busy executor would make the feedback look older than it is.
         self.joint_states = PolledSubscription(self, JointState, 'joint_states', FEEDBACK_QOS)
-        self._poll = PeriodicThread(FEEDBACK_POLL, self._on_feedback_poll,
-                                    name='feedback_poll', on_error=self._on_poll_error)
-        self._poll.start()
+        self.create_timer(FEEDBACK_POLL, self._on_feedback_timer)
         self.create_service(Trigger, '~/start', self._on_start)
         self.create_service(Trigger, '~/stop', self._on_stop)
         self.create_timer(1.0, self._publish_diagnostics)
@@ -347,7 +343,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
     # -- feedback and taught data ---------------------------------------------------
     def _read_feedback(self) -> None:
         """Take every joint_states message waiting, each with its middleware receive time
-        (any thread: the worker, the stream thread and the poll thread all read it)."""
+        (any thread: the worker, the stream thread and the executor all read it)."""
         self.joint_states.drain(self._on_joint_state)
 
     def _on_joint_state(self, msg: JointState, received: float) -> None:
@@ -355,23 +351,16 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         if problem:
             self.get_logger().warn(f'{problem}; ignored', throttle_duration_sec=1.0)
 
-    def _on_feedback_poll(self) -> None:
-        if not self.context.ok():
-            self._poll.stop()
-            return
+    def _on_feedback_timer(self) -> None:
         now = time.monotonic()
         if now - self._last_poll > FEEDBACK_POLL + 0.5 * self.feedback.timeout:
-            # The poll was late: the whole process may have been (SIGSTOP, a loaded
+            # The executor was late: the whole process may have been (SIGSTOP, a loaded
             # machine), its middleware threads too, so the feedback gets feedback_timeout
             # to show its messages before this half of the watchdog judges it again.
             self._peer_grace_until = now + self.feedback.timeout
         self._last_poll = now
         self._read_feedback()
         self._watch_peer()
-
-    def _on_poll_error(self, exc: Exception) -> None:
-        self.get_logger().error(f'feedback poll failed (it goes on): {exc!r}',
-                                throttle_duration_sec=1.0)
 
     def _reject(self, what: str, request: Request | None = None, code: int = INVALID_GOAL, *,
                 source: str = 'taught_data', goal: GoalRun | None = None,
@@ -769,20 +758,18 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             self._pending_abort = f'{self.robot_pub.topic_name} lost every subscriber'
 
     def _watch_peer(self) -> None:
-        """The poll thread's half of the watchdog: feedback that stopped while commands went out.
+        """The executor's half of the watchdog: feedback that stopped while commands went out.
 
         A publish to a peer that died can block the stream thread for seconds (Fast DDS
         waits for its transport's health check), and with it the stream thread's own
         watchdog. The feedback's age here is the middleware's (receive times), not the
-        poll's, so a late poll cannot fake it. Feedback older than
+        executor's, so a busy executor cannot fake it. Feedback older than
         ``feedback_timeout`` whose last message came before the last command sent is a
         dead robot, not our own stall (a lockstep drive answers after the command): the
         ERROR goes out at once, and the stream stops from its next sample. After a late
-        poll (the process itself may have stalled) it waits ``feedback_timeout``. It runs
-        on its own thread, so a long executor callback cannot hold it up either.
+        executor (the process itself may have stalled) it waits ``feedback_timeout``.
         """
-        with self._lock:                  # one stream's streamer and prep, not two streams'
-            streamer, prep = self.streamer, self._stream_prep
+        streamer, prep = self.streamer, self._stream_prep
         if (streamer is None or not streamer.running or prep is None or self.stop_plan
                 is not None or self._pending_abort or self._abort_reason):
             return
@@ -797,10 +784,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             self.feedback.positions(names, now)
         except FeedbackError as exc:
             cause = f'feedback lost: {exc}'
-            with self._lock:
-                if self.streamer is not streamer:   # that stream ended, another one began
-                    return
-                self._pending_abort = self._abort_reason = cause
+            self._pending_abort = self._abort_reason = cause
             self.get_logger().error(f'stream aborted, stopping: {cause}')
             self._publish_diagnostics()
 
@@ -830,7 +814,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         if self.stop_plan is not None:
             self.get_logger().warn(f'while stopping: {cause}', throttle_duration_sec=1.0)
             return
-        if self._abort_reason != cause:     # else the poll thread's watchdog said it already
+        if self._abort_reason != cause:     # else the executor's watchdog said it already
             self.get_logger().error(f'stream aborted, stopping: {cause}')
         self._abort_reason = cause
         self.end_stream(f'aborted: {cause}')
@@ -1089,7 +1073,6 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         if self.streamer is not None:
             self.streamer.stop()
             self.streamer.join(1.0)
-        self._poll.stop()
         self.joint_states.destroy()
         super().destroy_node()
 
