@@ -13,7 +13,6 @@ from pathlib import Path
 import pytest
 from ff_bringup.pipeline import executable, foreign_pipeline, fresh_domain_env, run_pipeline
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -34,6 +33,8 @@ def occupied_domain():
         proc.wait(10)
 
 
+@pytest.mark.ros
+@pytest.mark.slow
 def test_runner_refuses_a_domain_with_a_pipeline(tmp_path, occupied_domain):
     env = fresh_domain_env({**os.environ, 'ROS_DOMAIN_ID': str(occupied_domain)})
     result = run_pipeline(tmp_path / 'bag', env=env, log_dir=tmp_path / 'log', timeout=30)
@@ -42,6 +43,8 @@ def test_runner_refuses_a_domain_with_a_pipeline(tmp_path, occupied_domain):
     assert 'node /servo_sim' in result.error or 'a publisher of /joint_states' in result.error
 
 
+@pytest.mark.ros
+@pytest.mark.slow
 def test_session_refuses_a_domain_with_a_pipeline(occupied_domain):
     env = {**os.environ, 'FF_TEST_DOMAIN_ID': str(occupied_domain)}
     proc = subprocess.run(
@@ -50,3 +53,30 @@ def test_session_refuses_a_domain_with_a_pipeline(occupied_domain):
         cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 3, proc.stdout + proc.stderr
     assert f'ROS_DOMAIN_ID {occupied_domain} already has a pipeline on it' in proc.stdout
+
+
+class _SeesACompensator:
+    """A stand-in monitor whose domain shows a compensator (no DDS involved)."""
+
+    def __init__(self) -> None:
+        self.asked = 0
+
+    def foreign_pipeline(self) -> list[str]:
+        self.asked += 1
+        return ['node /ff_compensator']
+
+
+@pytest.mark.parametrize('claimed, refused', [('7', False), ('8', True), (None, True)])
+def test_runner_takes_its_owners_nodes_for_its_own(claimed, refused):
+    """A run on the domain its test session claimed (tests/conftest.py) does not refuse the
+    session's own nodes; on any other domain it looks, and refuses what it finds."""
+    from ff_bringup.pipeline import CLAIMED_DOMAIN_VAR, _domain_in_use
+
+    env = {'ROS_DOMAIN_ID': '7'}
+    if claimed is not None:
+        env[CLAIMED_DOMAIN_VAR] = claimed
+    monitor = _SeesACompensator()
+    error = _domain_in_use(monitor, env)
+    assert bool(error) is refused and monitor.asked == int(refused)
+    if refused:
+        assert 'ROS_DOMAIN_ID 7 already has a pipeline on it (node /ff_compensator)' in error

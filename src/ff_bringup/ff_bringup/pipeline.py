@@ -30,7 +30,8 @@ from typing import Any, TypeAlias
 
 __all__ = ['NodeSpec', 'PipelineResult', 'run_pipeline', 'run_cell', 'cell_specs', 'executable',
            'ros_args', 'fresh_domain_env', 'foreign_pipeline', 'PIPELINE_NODES',
-           'PIPELINE_TOPICS', 'COMMAND_SOURCES', 'FORWARD_COMMANDS', 'CONTROLLER_ACTION']
+           'PIPELINE_TOPICS', 'CLAIMED_DOMAIN_VAR', 'COMMAND_SOURCES', 'FORWARD_COMMANDS',
+           'CONTROLLER_ACTION']
 
 
 def executable(package: str, name: str) -> str:
@@ -119,6 +120,12 @@ PIPELINE_TOPICS = ('/taught_data', '/modified_taught_data', '/joint_states', '/c
 #: are missed it waits for the peers' periodic one, sent every 3 s: measured here, 1 new
 #: participant in 3 took 1.5-2.9 s. 4 s covers one full period with a margin.
 DISCOVERY_WINDOW = 4.0
+#: A process that has checked a domain itself and owns everything on it from then on (a
+#: test session, tests/conftest.py) names that domain in this variable. A run on the
+#: claimed domain does not look for another pipeline there: what it would find is the
+#: owner's own nodes (an earlier test's process still exiting, or a node whose DDS
+#: participant outlives it by its lease), not a stranger's.
+CLAIMED_DOMAIN_VAR = 'FF_CLAIMED_DOMAIN_ID'
 
 
 class _Monitor:
@@ -321,7 +328,13 @@ def _follow(result: PipelineResult, monitor: _Monitor, procs: Processes, *, t_st
 
 
 def _domain_in_use(monitor: _Monitor, env: Mapping[str, str]) -> str:
-    """'' or why the run must not start: another pipeline is on the domain already."""
+    """'' or why the run must not start: another pipeline is on the domain already.
+
+    Not looked for on a domain that ``env`` names as claimed by its owner
+    (:data:`CLAIMED_DOMAIN_VAR`).
+    """
+    if env.get(CLAIMED_DOMAIN_VAR) == env['ROS_DOMAIN_ID']:
+        return ''
     found = monitor.foreign_pipeline()
     if not found:
         return ''
