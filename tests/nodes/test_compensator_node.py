@@ -139,18 +139,43 @@ def _defects():
             (trajectory_msg(ramp_trajectory(50)), r'infeasible trajectory: dr_m=.*w_max=0.7')], good
 
 
+def test_a_rejecting_worker_is_not_busy_when_its_error_is_published(graph):
+    """The ERROR a user waits for means the node takes the next trajectory: the worker
+    thread that refused its own is no longer busy() when that ERROR goes out (it still
+    logs and finishes its goal afterwards)."""
+    import threading
+
+    comp = graph.add(CompensatorNode(context=graph.context))
+    seen: list[bool] = []
+    publish = comp._publish_status
+
+    def recording(level, *args, **kwargs):
+        if level == DiagnosticStatus.ERROR:
+            seen.append(comp.busy())
+        return publish(level, *args, **kwargs)
+
+    comp._publish_status = recording
+    worker = threading.Thread(target=comp._reject, args=('a defect',), name='ff_prepare')
+    comp._worker = worker
+    worker.start()
+    worker.join()
+    assert seen == [False]
+
+
 def test_bad_taught_data_rejected_node_stays_up(graph):
     import re
 
     comp, pub, got, diags = _setup(graph, joint_names=['joint1', 'joint2'])
     defects, good = _defects()
     for msg, pattern in defects:
-        diags.clear()
+        # Sent the moment the previous rejection is seen: the node must take it, not
+        # refuse it as busy while the previous worker thread finishes. The ERROR waited
+        # for is this defect's own (the 1 Hz republish repeats the previous one).
         pub.publish(msg)
-        wait_for(lambda: any(d.level == DiagnosticStatus.ERROR for d in diags),
-                 what=f'ERROR diagnostic for {pattern}')
-        errors = [d.message for d in diags if d.level == DiagnosticStatus.ERROR]
-        assert re.search(pattern, errors[0]), errors[0]
+        wait_for(lambda pattern=pattern: any(
+            d.level == DiagnosticStatus.ERROR and d.name.endswith(': selection')
+            and re.search(pattern, d.message) for d in diags),
+            what=f'a selection ERROR matching {pattern!r} (refused as busy?)')
         assert comp.prepared is None and not got
     pub.publish(good)
     wait_for(lambda: comp.prepared is not None

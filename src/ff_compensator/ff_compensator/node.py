@@ -369,19 +369,25 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
 
         Unless ``keep_current``, the prepared trajectory is cleared too (a later
         ``~/start`` must not stream an older one) and the selection status shows the
-        ERROR until a trajectory is accepted. With ``keep_current`` (a trajectory
+        ERROR until a trajectory is accepted; a worker thread that refuses its own
+        trajectory is no longer :meth:`busy` from then on. With ``keep_current`` (a trajectory
         refused while another is prepared, streamed or awaits its goal check) the
         current one is left alone: its run, its goal and its status.
         """
         if request is not None:
             source, goal = request.source, request.goal
         if not keep_current:
+            status = (DiagnosticStatus.ERROR, f'{source} rejected: {what}', [])
             with self._lock:
                 self.prepared = None
                 self._run = None
-                self._selection_status = (DiagnosticStatus.ERROR,
-                                          f'{source} rejected: {what}', [])
-            self._publish_status(*self._selection_status)
+                self._selection_status = status
+                # A worker that refuses its trajectory has decided: the next one, sent as
+                # soon as this ERROR is seen, must not be refused as busy while this
+                # thread still logs and finishes its goal.
+                if self._worker is threading.current_thread():
+                    self._worker = None
+            self._publish_status(*status)
         self.get_logger().error(f'{source} rejected, nothing streamed: {what}')
         if goal is not None:
             self._finish_goal(goal, ABORTED, code, what)
