@@ -75,7 +75,7 @@ test: lint build
 # files (README, "What `make bench` prints"). A failing bench does not hide the others'
 # figures: all run, the table is printed, then the target fails naming the failed ones.
 BENCH_OUT ?= build/bench
-BENCHES := bench_core bench_planner bench_stream bench_stop bench_stall bench_cdr \
+BENCHES := bench_core bench_planner bench_stream bench_stop bench_stall bench_shutdown bench_cdr \
 	bench_selection bench_startup bench_cell bench_recorder bench_pairs bench_cpu
 
 bench: build

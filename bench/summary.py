@@ -390,6 +390,27 @@ def stall_rows(rec: dict[str, Any]) -> list[Row]:
     return rows
 
 
+SHUTDOWN_NODES = ('ff_compensator node', 'servo_sim node', 'trajectory_planner node',
+                  'ff_bringup record')
+
+
+def shutdown_rows(rec: dict[str, Any]) -> list[Row]:
+    """bench_shutdown: the slowest node's exit after SIGINT/SIGTERM against a bare rclpy node."""
+    results = get(rec, 'results') or {}
+    target = num(get(rec, 'target_s')) or 2.0
+    rows = []
+    for sig in ('SIGINT', 'SIGTERM'):
+        of = {node: stat(get(results, node, sig, 'median')) for node in SHUTDOWN_NODES}
+        slowest = max(((v, n) for n, v in of.items() if v is not None),
+                      key=lambda vn: vn[0].median, default=(None, ''))
+        m = slowest[0]
+        b = stat(get(results, 'bare rclpy node', sig, 'median'))
+        rows.append(Row('shutdown', f'slowest node exit after {sig} [s]', m,
+                        'bare rclpy node', b, over(m, b), target=f'< {target:g} s',
+                        met=None if m is None else m.median < target, note=slowest[1]))
+    return rows
+
+
 def selection_rows(rec: dict[str, Any]) -> list[Row]:
     """bench_selection: prepare() per selection against the paper's, best of the repeats."""
     found = [r for r in get(rec, 'rows') or [] if isinstance(r, dict)]
@@ -443,7 +464,8 @@ BENCHES: dict[str, Callable[[dict[str, Any]], list[Row]]] = {
     'bench_startup': startup_rows, 'bench_cdr': cdr_rows, 'bench_cpu': cpu_rows,
     'bench_recorder': recorder_rows, 'bench_pairs': pairs_rows, 'bench_stream': stream_rows,
     'bench_core': core_rows, 'bench_planner': planner_rows, 'bench_stop': stop_rows,
-    'bench_stall': stall_rows, 'bench_selection': selection_rows, 'bench_cell': cell_rows,
+    'bench_stall': stall_rows, 'bench_shutdown': shutdown_rows, 'bench_selection': selection_rows,
+    'bench_cell': cell_rows,
 }
 
 

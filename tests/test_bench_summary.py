@@ -127,6 +127,12 @@ def records() -> dict[str, dict[str, Any]]:
         'bench_stall': {'bench': 'stall', 'stall_s': 0.3, 'results': {
             'shift': {'back_on_schedule_ms': 4.0, 'burst_samples': 0.0, 'spread_back_ms': 1.0},
             'catch_up': {'back_on_schedule_ms': 300.0, 'burst_samples': 150.0}}},
+        'bench_shutdown': {'bench': 'shutdown', 'repeat': 3, 'target_s': 2.0, 'results': {
+            node: {sig: summ(base + 0.1 * k, base + 0.2 * k, base + 0.3 * k)
+                   for sig, base in (('SIGINT', 0.2), ('SIGTERM', 0.25))}
+            for k, node in enumerate(('bare rclpy node', 'ff_compensator node',
+                                      'servo_sim node', 'trajectory_planner node',
+                                      'ff_bringup record'))}},
         'bench_selection': {'bench': 'selection', 'repeat': 5, 'rows': sel},
         'bench_cell': {'bench': 'cell', 'first_command': cell_first, 'loss': loss},
     }
@@ -246,6 +252,10 @@ def test_other_benches_give_their_headline_against_their_baseline(
     assert find(table, 'plan a 128-waypoint').ratio == pytest.approx(40.0)
     assert find(table, 'controlled stop time').ratio == pytest.approx(1.1)
     assert find(table, 'on_stall shift: back on schedule').baseline.median == 300.0
+    sigint = find(table, 'slowest node exit after SIGINT')
+    assert sigint.note == 'ff_bringup record' and sigint.met is True
+    assert sigint.measured.median == pytest.approx(1.0) and sigint.ratio == pytest.approx(5.0)
+    assert find(table, 'slowest node exit after SIGTERM').ratio == pytest.approx(1.05 / 0.25)
     assert find(table, 'prepare(), selection optimal, reference').ratio == pytest.approx(4.0)
     assert find(table, 'cell (a)').ratio == pytest.approx(5.0)
     loss = find(table, 'cell, loaded')
@@ -303,7 +313,7 @@ def test_main_prints_one_table_and_the_json_line(tmp_path: Path,
     write(tmp_path, 'bench_cdr', records()['bench_cdr'])
     assert summary.main([str(tmp_path), '--json']) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert '1/12 benches' in lines[0]
+    assert '1/13 benches' in lines[0]
     body = lines[1:-1]
     assert body[0].startswith('| figure') and all(line.startswith('|') for line in body)
     assert len({len(line) for line in body}) == 1, 'columns aligned'
