@@ -5,8 +5,9 @@ package's own reader and ROS 2 decoder, holds every sample, and has its
 report beside it; the reports are current: the report code, run on the bag
 alone (no ROS graph) as ``table1 --reference`` runs it, reproduces the stored
 ``report.json`` (same keys in the same order; exact where the value is read
-from the bag or follows from it by exact arithmetic, within a relative 1e-12
-where it goes through libm, scipy or a reduction), ``report.txt`` (exact) and
+from the bag or follows from it by exact arithmetic, within a relative 1e-9
+where it goes through libm, scipy or a reduction: see RTOL for why), ``report.txt``
+(exact) and
 both figures (the same pixels). ``table1.json`` and ``table1.txt`` agree with
 the recomputed reports. The Table I ordering of the paper (mu_m lowest RMS
 contouring error of -40, mu_m and -1500; Table I: 3.03, 0.64, 1.63 mm) holds
@@ -58,16 +59,32 @@ EXACT_KEYS = ('bag', 'joint_names', 'period', 'n_samples', 'complete', 'selectio
               'dr_m_joint_index', 'dr_m_sample', 'dr_m_time', 'max_error', 'window',
               'window_source', 'peak_w', 'saturated', 'notes', 'figures', 'stream')
 #: Keys computed through exp/sin/cos, scipy's matrix exponential, Newton iterations or
-#: sums over the run: equal within a relative 1e-12 (a few ulp on another libm or BLAS).
+#: sums over the run.
 CLOSE_KEYS = ('mu_m', 'predicted_peak', 'simulated_peak', 'rms_error', 'cartesian_rms',
               'cartesian_max', 'contour_rms', 'contour_max', 'window_contour_rms',
               'window_cartesian_rms')
-RTOL = 1e-12
+#: Relative tolerance of CLOSE_KEYS: what float noise cannot reach, and a real change
+#: cannot hide under. An error is a difference r - y of about 1e-3 rad between positions
+#: of about 1 rad, carried through a recursion (compensator, servo loop) over N <= 5000
+#: samples: each sample's rounding is about eps |r| = 2.2e-16 rad, so another libm or BLAS
+#: kernel (another summation order, FMA or not) moves a 1e-3 rad RMS by at most about
+#: N eps |r| / |e| = 1.1e-9 relative if every rounding had the same sign, by sqrt(N) eps
+#: |r| / |e| = 1.6e-11 typically (seen: 1.5e-12 on another machine of this kind, where
+#: 1e-12 failed 26 cases). The real changes these tests exist for (a gain, a pole, a
+#: sample of the stream or a step of the metric changed) move the numbers by 1e-6 or more.
+RTOL = 1e-9
 #: Keys holding a nested record, compared by their own rules (:func:`_assert_error_vs_mu`).
 NESTED_KEYS = ('error_vs_mu',)
 #: The selections' poles in error_vs_mu's marks come from iterative searches (bisection,
-#: bounded Brent) run again: equal on this machine, within 1e-9 elsewhere.
+#: bounded Brent, stopping at an absolute 1e-9 1/s or better) run again: equal on this
+#: machine, within 1e-9 relative wherever a rounding moves the step that ends a search.
 MARK_RTOL = 1e-9
+#: error_vs_mu's grid is widened to span the marks (report: 5 % beyond the outermost), so
+#: its poles move with them (MARK_RTOL) and each curve with its slope: |d log(value) /
+#: d log(mu)| is at most 20.2 between neighbouring grid poles of the reference runs (the
+#: zoh grids' joint RMS), hence 50 MARK_RTOL. No grid pole's peak lies within 3.6e-3
+#: rad/s of w_max, so its saturated flag cannot flip and is compared exactly.
+CURVE_RTOL = 50 * MARK_RTOL
 
 
 @dataclass(frozen=True)
@@ -151,8 +168,8 @@ def _close(fresh: Any, stored: Any, rtol: float, where: str) -> None:
 
 
 def _assert_error_vs_mu(fresh: dict[str, Any], stored: dict[str, Any]) -> None:
-    """The grid curves within RTOL (a fixed grid; mu read from the bag widens it); the
-    marks (selections run again) within MARK_RTOL, except whether a pole that sits on
+    """The grid curves within CURVE_RTOL (the grid moves with the marks that widen it);
+    the marks (selections run again) within MARK_RTOL, except whether a pole that sits on
     w_max (the exact selection's) is simulated saturated."""
     assert list(fresh) == list(stored)
     for key in stored:
@@ -164,7 +181,7 @@ def _assert_error_vs_mu(fresh: dict[str, Any], stored: dict[str, Any]) -> None:
                     again['saturated'] = mark.get('saturated')
                 _close(again, mark, MARK_RTOL, f'error_vs_mu.marks.{name}')
         else:
-            _close(fresh[key], stored[key], RTOL, f'error_vs_mu.{key}')
+            _close(fresh[key], stored[key], CURVE_RTOL, f'error_vs_mu.{key}')
 
 
 def _assert_report_current(stored: dict[str, Any], fresh: dict[str, Any]) -> None:
@@ -186,12 +203,6 @@ def _assert_report_current(stored: dict[str, Any], fresh: dict[str, Any]) -> Non
 def test_report_beside_the_bag_is_current(name, recompute):
     stored = json.loads((REFERENCE / name / 'report.json').read_text())
     fresh = recompute(name).numbers
-    for key in ('mu', 'mu_m', 'dr_m', 'contour_rms', 'window_contour_rms', 'peak_w',
-                'saturated', 'complete'):
-        if stored[key] is None:                     # mu of the uncompensated run
-            assert fresh[key] is None, key
-        else:
-            assert fresh[key] == pytest.approx(stored[key], rel=1e-12), key
     assert stored['complete'] is True
     _assert_report_current(stored, fresh)
 
@@ -324,3 +335,18 @@ def test_optimal_rows_have_the_least_simulated_error():
                 rms[row] = float(np.sqrt(np.mean(np.square(numbers['rms_error']))))
         assert rms['optimal'] <= min(rms.values()) * (1 + 1e-12), (disc, rms)   # ties: -1500
         assert max(_report(f'{disc}_robust')['peak_w']) <= 0.7
+
+
+def test_the_curve_tolerance_covers_the_stored_grids():
+    """CURVE_RTOL's premises hold on every stored grid: a pole moved by MARK_RTOL moves no
+    curve by more than half of CURVE_RTOL, and no grid pole's peak sits close enough to
+    w_max for float noise to flip its saturated flag."""
+    for name in ROWS + PLANT_ROWS:
+        numbers = _report(name)
+        data = numbers['error_vs_mu']
+        log_mu = np.log(np.abs(np.asarray(data['mu'])))
+        for key in ('joint_rms', 'contour_rms', 'peak'):
+            slope = np.abs(np.diff(np.log(np.asarray(data[key]))) / np.diff(log_mu))
+            assert slope.max() * MARK_RTOL <= CURVE_RTOL / 2, (name, key, slope.max())
+        margin = np.min(np.abs(np.asarray(data['peak']) - numbers['w_max']))
+        assert margin > 1e3 * CURVE_RTOL, (name, margin)
