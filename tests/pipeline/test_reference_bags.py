@@ -73,6 +73,13 @@ CLOSE_KEYS = ('mu_m', 'predicted_peak', 'simulated_peak', 'rms_error', 'cartesia
 #: 1e-12 failed 26 cases). The real changes these tests exist for (a gain, a pole, a
 #: sample of the stream or a step of the metric changed) move the numbers by 1e-6 or more.
 RTOL = 1e-9
+#: Absolute floor of the same comparisons, in the keys' SI units (rad, rad/s, m): a
+#: picometre. The contouring distance projects a point onto segments about 1e-4 m long
+#: between points about 0.5 m from the base, so a rounding of eps 0.5 m = 1.1e-16 m in a
+#: coordinate moves it by up to about 1e-14 m (seen: 1.7e-14 m against a second
+#: implementation at mu = -1500, where the contour RMS is only 6e-6 m); the smallest
+#: contour error any run shows is 1e6 times this floor.
+ATOL = 1e-12
 #: Keys holding a nested record, compared by their own rules (:func:`_assert_error_vs_mu`).
 NESTED_KEYS = ('error_vs_mu',)
 #: The selections' poles in error_vs_mu's marks come from iterative searches (bisection,
@@ -162,7 +169,7 @@ def _close(fresh: Any, stored: Any, rtol: float, where: str) -> None:
             _close(f, v, rtol, f'{where}[{i}]')
     elif isinstance(stored, float) and not isinstance(fresh, bool):
         assert isinstance(fresh, (int, float)), where
-        assert fresh == pytest.approx(stored, rel=rtol, abs=0), where
+        assert fresh == pytest.approx(stored, rel=rtol, abs=ATOL), where
     else:
         assert fresh == stored, where
 
@@ -195,7 +202,8 @@ def _assert_report_current(stored: dict[str, Any], fresh: dict[str, Any]) -> Non
         if stored[key] is None:
             assert fresh[key] is None, key
         else:
-            np.testing.assert_allclose(fresh[key], stored[key], rtol=RTOL, atol=0, err_msg=key)
+            np.testing.assert_allclose(fresh[key], stored[key], rtol=RTOL, atol=ATOL,
+                                       err_msg=key)
     _assert_error_vs_mu(fresh['error_vs_mu'], stored['error_vs_mu'])
 
 
@@ -241,7 +249,8 @@ def _assert_plant_row(name: str, plant: dict[str, Any], numbers: dict[str, Any])
     assert plant['saturated'] == sum(numbers['saturated']), name
     for key, of in (('contour_rms_window_mm', 'window_contour_rms'),
                     ('contour_rms_mm', 'contour_rms'), ('sync_rms_mm', 'cartesian_rms')):
-        assert plant[key] == pytest.approx(numbers[of] * 1e3, rel=RTOL), (name, key)
+        assert plant[key] == pytest.approx(numbers[of] * 1e3, rel=RTOL, abs=ATOL * 1e3), \
+            (name, key)
 
 
 def test_table1_matches_the_reports(recompute):
@@ -258,7 +267,8 @@ def test_table1_matches_the_reports(recompute):
         assert row['complete'] is numbers['complete'] is True, name
         for key, of in (('contour_rms_window_mm', 'window_contour_rms'),
                         ('contour_rms_mm', 'contour_rms'), ('sync_rms_mm', 'cartesian_rms')):
-            assert row[key] == pytest.approx(numbers[of] * 1e3, rel=RTOL), (name, key)
+            assert row[key] == pytest.approx(numbers[of] * 1e3, rel=RTOL,
+                                            abs=ATOL * 1e3), (name, key)
         _assert_plant_row(name, row['plant'], recompute(name + PLANT_SUFFIX).numbers)
     text = format_table([(row, table[row.name]) for row in TABLE_ROWS])
     assert (REFERENCE / 'table1.txt').read_text() == text + '\n'

@@ -1,44 +1,51 @@
 """``ros2 run ff_bringup report BAG`` (issue 5, item 2 "Report" and its tests).
 
-* The report's numbers equal the offline core's numbers for the same run.
+* The report's numbers equal independent references (scipy and plain loops, sharing
+  no code with the report) for the demo's run and for committed runs.
 * The command writes both figures, report.txt and report.json next to the bag.
 * A truncated or corrupt bag gets one clear line on stderr and exit code 1.
 * A bag without a scenario still reports the joint-space numbers.
 * With the default discretization, mu_m has the lowest RMS error of the three
   poles of the paper's Table I (pure core, no bag).
-* The error-against-mu numbers (``error_vs_mu``) equal the core's compensate,
-  simulate and contouring distance, its marks the core's selections, and the
-  command writes its figure (issue 11, item 7).
+* The error-against-mu numbers (``error_vs_mu``) equal the independent references,
+  its marks the committed runs of those selections, and the command writes its
+  figure (issue 11, item 7).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import yaml
 
+from scipy import optimize
+from scipy.spatial.transform import Rotation
+
+from core.reference_models import compensate_reference, control_input_reference, simulate_plain
 from ff_bringup.pipeline import executable
 from ff_bringup.report import FIG8_NAME, FIG9_NAME, JSON_NAME, TEXT_NAME, main, report_numbers
 from ff_bringup.run_data import deceleration_window, load_run
-from ff_compensator.compensator import compensate, simulated_peak
-from ff_compensator.evaluation import (cartesian_error, saturated_samples, time_window,
-                                       tracking_error)
-from ff_compensator.pole_selection import (decay_horizon, peak_control_input,
-                                           select_pole_for_trajectory)
+from ff_compensator.compensator import compensate
+from ff_compensator.evaluation import cartesian_error, time_window
+from ff_compensator.pole_selection import select_pole_for_trajectory
 from ff_common.servo_model import simulate
-from ff_common.taught import max_differential_input
 from trajectory_planner.kinematics import forward
 from trajectory_planner.planning import plan
 from trajectory_planner.scenario import default_scenario_path, load_scenario, scenario_from_dict
 
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
-RTOL = 1e-9
+#: Report against references computed another way: float noise only (see
+#: tests/pipeline/test_reference_bags.py, RTOL and ATOL).
+RTOL, ATOL = 1e-9, 1e-12
+REFERENCE = Path(__file__).resolve().parents[2] / 'bags' / 'reference'
 
 
 def _copy(bag, tmp_path, name='bag'):
@@ -56,62 +63,136 @@ def _run_cli(*args: str) -> subprocess.CompletedProcess:
 # ---------------------------------------------------------------------------
 # the numbers
 
-@pytest.mark.ros
-@pytest.mark.slow
-def test_report_numbers_equal_offline_core(demo_bag):
-    """The report's numbers equal the offline core's numbers for the same run.
+def _sum18(mu: float, dr: float, kv: float, period: float, eta: int) -> float:
+    """The paper's finite sum (18), term by term with math.fsum: the peak control input
+    for a constant differential input dr over the last eta + 1 samples [rad/s]."""
+    c = period * (kv + mu)
+    return mu * mu * dr / kv * math.fsum(
+        math.exp(mu * k * period) * (1.0 + k * c) for k in range(eta + 1))
 
-    Recomputed from the bag's taught data and recorded parameters with the core
-    alone: compensate with the recorded mu, simulate the servo with saturation,
-    the evaluation helpers and the planner's forward kinematics. The demo runs
-    the servo in lockstep, so the recorded y and w are the simulation's
-    (tests/pipeline/test_demo.py: within 1e-15 rad), and every number agrees to
-    a relative 1e-9.
-    """
-    run = load_run(demo_bag)
-    got = report_numbers(run)
+
+def _forward_by_rotations(q: np.ndarray, geometry: Any) -> np.ndarray:
+    """The 3-joint arm's end point [m], composed from rotations (scipy) and link offsets:
+    base yaw q1 about z, shoulder pitch q2 and elbow pitch q3 about -y (z grows with
+    q2), upper arm and forearm along the rotated x axes, the shoulder d1 above the base."""
+    out = np.empty((len(q), 3))
+    for n, (q1, q2, q3) in enumerate(q):
+        yaw = Rotation.from_euler('z', q1)
+        shoulder = yaw * Rotation.from_euler('y', -q2)
+        elbow = shoulder * Rotation.from_euler('y', -q3)
+        out[n] = (np.array([0.0, 0.0, geometry.shoulder_height])
+                  + shoulder.apply([geometry.upper_arm, 0.0, 0.0])
+                  + elbow.apply([geometry.forearm, 0.0, 0.0]))
+    return out
+
+
+def _polyline_distance(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Distance [m] of each point to the polyline through ``path``: a plain loop over the
+    points, each against every segment (clamped projection)."""
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    length2 = np.sum(ab * ab, axis=1)
+    out = np.empty(len(points))
+    for n, point in enumerate(points):
+        ap = point - a
+        t = np.zeros(len(a))
+        moving = length2 > 0.0
+        t[moving] = np.clip(np.sum(ap[moving] * ab[moving], axis=1) / length2[moving], 0, 1)
+        out[n] = math.sqrt(float(np.min(np.sum((ap - t[:, None] * ab) ** 2, axis=1))))
+    return out
+
+
+def _rms(x: np.ndarray) -> float:
+    return math.sqrt(math.fsum(float(v) * float(v) for v in x) / len(x))
+
+
+def _deceleration_window(r: np.ndarray, joint: int, stop: int, period: float
+                         ) -> tuple[float, float]:
+    """Table I's window on our trajectory (report's definition, written as a plain loop):
+    the contiguous samples up to the dr_m sample at which the dr_m joint's |acceleration|
+    is at least 90 % of its largest, as (start, stop) times [s]."""
+    acc = [abs(r[k + 1, joint] - 2 * r[k, joint] + r[k - 1, joint]) / period**2
+           for k in range(1, len(r) - 1)]                  # acc[i] at sample i + 1
+    limit = 0.9 * max(acc)
+    last = max(i for i in range(min(stop, len(acc))) if acc[i] >= limit)
+    first = last
+    while first > 0 and acc[first - 1] >= limit:
+        first -= 1
+    return (first + 1) * period, stop * period
+
+
+def _assert_report_equals_independent_references(run: Any, got: dict[str, Any]) -> None:
+    """The report's numbers of a lockstep run against references that share no code
+    with the report: the compensator by scipy's cont2discrete and lfilter, the servo
+    loop sample by sample with scipy's expm (tests/core/reference_models.py), the
+    unsaturated w by dlsim, eq. (18) term by term and its root by brentq, the metrics
+    as plain loops, the forward kinematics composed from rotations. A lockstep run
+    records the simulation (tests/pipeline/test_demo.py), so every number agrees
+    within RTOL."""
     comp, servo = run.parameters['ff_compensator'], run.parameters['servo_sim']
-    kv, kp, period, p = comp['kv'], comp['kp'], comp['period'], comp['p']
-    disc, w_max = comp['discretization'], servo['w_max']
-    r = run.taught
+    kv, kp, period, w_max = comp['kv'], comp['kp'], comp['period'], servo['w_max']
+    r = np.asarray(run.taught)
     mu = float(run.selection['mu [1/s]'])
-
-    u = compensate(r, mu, kv, kp, period, discretization=disc)
-    y, _, w = simulate(u, servo['kp'], servo['kv'], period, w_max)
-    te = tracking_error(r, y)
+    method = {'zoh': 'zoh', 'tustin': 'bilinear'}[comp['discretization']]
+    u = compensate_reference(r, mu, kv, kp, period, method)
+    y, _, w, _ = simulate_plain(u, kp, kv, period, w_max)
+    w_free = control_input_reference(r, mu, kv, kp, period, method)
+    steps = np.abs(np.diff(r, axis=0))
+    sample, joint = np.unravel_index(int(np.argmax(steps)), steps.shape)
+    dr_m = float(steps[sample, joint])
+    eta = math.ceil(-2.0 * math.log(comp['p']) / (kv * period))
+    mu_m = optimize.brentq(lambda m: _sum18(m, dr_m, kv, period, eta) - comp['w_max'],
+                           -1500.0, -40.0, xtol=1e-12, rtol=4 * np.finfo(float).eps)
     geometry = scenario_from_dict(yaml.safe_load(run.scenario_text)).geometry
+    pr, py = _forward_by_rotations(r, geometry), _forward_by_rotations(y, geometry)
+    sync = np.sqrt(np.sum((pr - py) ** 2, axis=1))
+    contour = _polyline_distance(py, pr)
+    window = _deceleration_window(r, joint, sample + 1, period)
+    first, stop = math.ceil(window[0] / period - 1e-9), math.floor(window[1] / period + 1e-9) + 1
 
-    def fk(q):
-        return forward(q, geometry)
-
-    ce = cartesian_error(r, y, fk)
-    window = deceleration_window(r, period)
-    cw = cartesian_error(r, y, fk, window=time_window(*window, period))
-    dr = max_differential_input(r)
-    eta = decay_horizon(kv, period, p)
-    mu_m = select_pole_for_trajectory(r, comp['w_max'], kv, period, p).mu
-
-    assert got['selection'] == 'paper' and got['discretization'] == disc == 'zoh'
-    assert got['mu'] == mu and got['mu_m'] == mu_m        # the demo used the paper's mu_m
-    assert got['eta'] == eta == 62
-    assert (got['dr_m'], got['dr_m_joint_index'], got['dr_m_sample']) == (dr.value, dr.joint,
-                                                                          dr.sample)
-    assert got['dr_m_joint'] == 'joint2'                   # the paper's joint 2
-    assert got['window'] == list(window) and got['window_source'] == 'deceleration_window'
+    assert got['eta'] == eta == 62                          # the paper's eta (section III)
+    assert got['dr_m'] == dr_m and got['dr_m_joint_index'] == joint
+    assert got['dr_m_sample'] == sample + 1 and got['dr_m_joint'] == run.joint_names[joint]
+    assert got['mu_m'] == pytest.approx(mu_m, rel=RTOL)
+    assert got['window'] == pytest.approx(list(window), rel=1e-12)
     assert got['w_max'] == w_max
-    assert got['saturated'] == saturated_samples(w, w_max).tolist()
     expected = {
-        'predicted_peak': peak_control_input(mu, dr.value, kv, period, eta),
-        'simulated_peak': simulated_peak(r, mu, kv, kp, period, discretization=disc),
-        'rms_error': te.rms, 'max_error': te.max,
+        'predicted_peak': _sum18(mu, dr_m, kv, period, eta),
+        'simulated_peak': np.max(np.abs(w_free), axis=0),
+        'rms_error': [_rms(r[:, j] - y[:, j]) for j in range(r.shape[1])],
+        'max_error': np.max(np.abs(r - y), axis=0),
         'peak_w': np.max(np.abs(w), axis=0),
-        'cartesian_rms': ce.sync_rms, 'cartesian_max': ce.sync_max,
-        'contour_rms': ce.contour_rms, 'contour_max': ce.contour_max,
-        'window_contour_rms': cw.contour_rms, 'window_cartesian_rms': cw.sync_rms,
+        'cartesian_rms': _rms(sync), 'cartesian_max': max(sync),
+        'contour_rms': _rms(contour), 'contour_max': max(contour),
+        'window_contour_rms': _rms(contour[first:stop]),
+        'window_cartesian_rms': _rms(sync[first:stop]),
     }
     for key, value in expected.items():
-        np.testing.assert_allclose(got[key], value, rtol=RTOL, atol=0, err_msg=key)
-    assert got['predicted_peak'] <= comp['w_max']
+        np.testing.assert_allclose(got[key], value, rtol=RTOL, atol=ATOL, err_msg=key)
+    limit = w_max * (1 - 1e-9)
+    assert got['saturated'] == [sum(1 for v in w[:, j] if abs(v) >= limit)
+                                for j in range(w.shape[1])]
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_report_numbers_of_the_demo_equal_independent_references(demo_bag):
+    """The demo's bag (the paper's selection, zoh, lockstep): every number of the report
+    against the independent references."""
+    run = load_run(demo_bag)
+    got = report_numbers(run)
+    assert got['selection'] == 'paper' and got['discretization'] == 'zoh'
+    assert got['mu'] == got['mu_m']                          # the demo runs at mu_m
+    _assert_report_equals_independent_references(run, got)
+    assert got['predicted_peak'] <= run.parameters['ff_compensator']['w_max'] * (1 + RTOL)
+
+
+@pytest.mark.parametrize('name', ['zoh_mu-40', 'tustin_mu-1500', 'zoh_mu_exact'])
+def test_report_numbers_of_reference_runs_equal_independent_references(name):
+    """Committed runs at other poles and the other discretization (no ROS graph): the
+    same references, so a change of the report's arithmetic fails here too."""
+    run = load_run(REFERENCE / name)
+    _assert_report_equals_independent_references(run, report_numbers(run))
 
 
 # ---------------------------------------------------------------------------
@@ -260,7 +341,7 @@ def test_mu_m_has_lowest_rms_error_of_table1_poles_with_zoh():
 # ---------------------------------------------------------------------------
 # error and peak against mu (issue 11, item 7)
 
-REFERENCE_MU_M = Path(__file__).resolve().parents[2] / 'bags' / 'reference' / 'zoh_mu_m'
+REFERENCE_MU_M = REFERENCE / 'zoh_mu_m'
 
 
 def test_polyline_distance_equals_contouring_distance():
@@ -281,35 +362,36 @@ def test_polyline_distance_equals_contouring_distance():
                                    rtol=1e-12, atol=1e-18, err_msg=f'{mu} {disc}')
 
 
-def test_error_vs_mu_equals_the_core():
-    """Grid points of ``error_vs_mu`` (an unsaturated and a saturated one) against compensate,
-    simulate (with saturation where the peak exceeds w_max) and cartesian_error; the marks
-    against the core's selections."""
+def test_error_vs_mu_equals_independent_references():
+    """Grid points of ``error_vs_mu`` (an unsaturated and a saturated one) against the
+    independent references (compensator by cont2discrete and lfilter, the servo loop
+    sample by sample, the unsaturated w by dlsim, forward kinematics from rotations, the
+    contouring distance as a plain loop); the marks against the committed runs of the
+    same selections and the paper's closed form for mu_m."""
     from ff_bringup.report import error_vs_mu, recorded_config
-    from ff_compensator.optimal import select_pole_optimal
-    from ff_compensator.pole_selection import select_pole_exact
 
     run = load_run(REFERENCE_MU_M)
     cfg, _ = recorded_config(run)
-    r, kv, kp, period = run.taught, 150.0, 37.5, 0.002
+    r, kv, kp, period = np.asarray(run.taught), 150.0, 37.5, 0.002
     mu_m = select_pole_for_trajectory(r, 0.7, kv, period).mu
     data = error_vs_mu(run, cfg, w_max=0.7, mu_run=mu_m, mu_m=mu_m, points=12)
     geometry = scenario_from_dict(yaml.safe_load(run.scenario_text)).geometry
+    path = _forward_by_rotations(r, geometry)
     assert len(data['mu']) == 12 and data['saturated'][0] and not data['saturated'][-1]
     for i in (0, len(data['mu']) - 1):
         mu = data['mu'][i]
-        u = compensate(r, mu, kv, kp, period, discretization='zoh')
-        _, _, w = simulate(u, kp, kv, period)
-        y, _, _ = simulate(u, kp, kv, period, 0.7 if data['saturated'][i] else None)
-        ce = cartesian_error(r, y, lambda q: forward(q, geometry))
-        assert data['peak'][i] == pytest.approx(float(np.max(np.abs(w))), rel=1e-12)
-        assert data['joint_rms'][i] == pytest.approx(float(np.sqrt(np.mean((r - y) ** 2))),
-                                                     rel=1e-9)
-        assert data['contour_rms'][i] == pytest.approx(ce.contour_rms, rel=1e-9)
+        w = control_input_reference(r, mu, kv, kp, period)
+        u = compensate_reference(r, mu, kv, kp, period)
+        y, _, _, _ = simulate_plain(u, kp, kv, period, 0.7 if data['saturated'][i] else None)
+        contour = _polyline_distance(_forward_by_rotations(y, geometry), path)
+        assert data['peak'][i] == pytest.approx(float(np.max(np.abs(w))), rel=RTOL)
+        assert data['joint_rms'][i] == pytest.approx(_rms((r - y).ravel()), rel=RTOL)
+        assert data['contour_rms'][i] == pytest.approx(_rms(contour), rel=RTOL, abs=ATOL)
     marks = data['marks']
     assert marks['mu_m']['mu'] == marks['run']['mu'] == mu_m
-    assert marks['exact']['mu'] == select_pole_exact(r, 0.7, kv, kp, period).mu
-    assert marks['optimal']['mu'] == select_pole_optimal(r, 0.7, kv, kp, period).mu
+    for mark, row in (('exact', 'zoh_mu_exact'), ('optimal', 'zoh_optimal')):
+        stored = json.loads((REFERENCE / row / JSON_NAME).read_text())['mu']
+        assert marks[mark]['mu'] == pytest.approx(stored, rel=1e-9), mark
     assert -230.0 < marks['optimal']['mu'] < -220.0          # issue 11: near -225 with zoh
     assert marks['optimal']['joint_rms'] < marks['mu_m']['joint_rms'] / 10
 

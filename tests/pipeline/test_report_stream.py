@@ -3,28 +3,35 @@ length and the policy, read back from the compensator's recorded stream status."
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
+
 from ff_bringup.report import report_numbers, stream_numbers
 from ff_bringup.run_data import evaluate, load_run
 
-pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-
+@pytest.mark.ros
+@pytest.mark.slow
 def test_report_carries_the_recorded_stream_status(demo_bag):
+    """The report's stream block against what the bag shows by itself: the commands it
+    holds, the gaps between their stamps (every gap beyond T is a stall that re-timed
+    the rest, on_stall: shift), and the compensator's recorded status text."""
     run = load_run(demo_bag)
     assert run.stream['state'] == 'complete' and run.stream['on_stall'] == 'shift'
-    numbers = report_numbers(run, metrics=evaluate(run))
-    stream = numbers['stream']
-    assert stream == stream_numbers(run.stream)
+    stream = report_numbers(run, metrics=evaluate(run))['stream']
     tail = int(run.selection['settling tail'].split()[0])     # r, then its settling tail
-    assert stream['published'] == stream['total'] == run.taught.shape[0] + tail
-    assert stream['stalls'] == int(run.stream['stalls']) >= 0
+    assert stream['state'] == 'complete' and stream['on_stall'] == 'shift'
+    assert stream['published'] == stream['total'] == run.commands.count \
+        == run.taught.shape[0] + tail
+    gaps_ns = np.diff(run.commands.stamps) - round(run.period * 1e9)
+    stretched = gaps_ns[gaps_ns > 0]
+    assert stream['stalls'] >= stretched.size              # a stall can also cost no gap
+    assert stream['shifted_ms'] == pytest.approx(stretched.sum() * 1e-6, abs=1e-3)
     assert stream['worst_stall_ms'] <= stream['stall_time_ms'] + 1e-9
     assert stream['stop_reason'] == ''
-    if stream['stalls'] == 0:
-        assert stream['shifted_ms'] == 0.0
-    else:                           # under shift, every stall re-times the rest
-        assert stream['shifted_ms'] == pytest.approx(stream['stall_time_ms'], abs=1e-3)
+    for key, recorded in (('late', 'late'), ('max_lateness_ms', 'max lateness [ms]'),
+                          ('stall_time_ms', 'stall time [ms]')):
+        assert stream[key] == float(run.stream[recorded]), key
 
 
 def test_stream_numbers_of_a_stopped_stream():
