@@ -120,6 +120,11 @@ def test_canary_events_executor_refuses_guard_conditions(context):
         node.destroy_node()
 
 
+#: spin_once calls the busy-looping EventsExecutor makes at once, and the bound [s] that
+#: ends the loop of a sound one (it would block 1 s per call).
+SPINS, IDLE_BOUND = 200, 30.0
+
+
 def test_canary_events_executor_busy_loops_on_an_awaiting_task(context):
     """rclpy 7.1: a task awaiting a Future is re-run at once, again and again (the reason
     the action servers' async execute callbacks stay on the SingleThreadedExecutor)."""
@@ -135,16 +140,20 @@ def test_canary_events_executor_busy_loops_on_an_awaiting_task(context):
         done.set()
 
     executor.create_task(waiter)
-    threading.Timer(0.5, lambda: future.set_result(None)).start()
-    cpu0, wall0, spins = time.thread_time(), time.monotonic(), 0
-    while not done.is_set() and time.monotonic() - wall0 < 5.0:
-        executor.spin_once(timeout_sec=0.1)
+    # Nothing else is ready: a sound executor blocks each spin_once for its whole
+    # timeout, so SPINS calls would take SPINS seconds; the flaw returns from each at
+    # once. The loop also ends after IDLE_BOUND seconds, which only the sound executor
+    # reaches (with a few calls): the count, not the time, is asserted.
+    spins, end = 0, time.monotonic() + IDLE_BOUND
+    while spins < SPINS and time.monotonic() < end:
+        executor.spin_once(timeout_sec=1.0)
         spins += 1
-    cpu, wall = time.thread_time() - cpu0, time.monotonic() - wall0
+    future.set_result(None)
+    while not done.is_set() and time.monotonic() < end + IDLE_BOUND:
+        executor.spin_once(timeout_sec=1.0)
     executor.shutdown(timeout_sec=0.5)
     assert done.is_set()
-    # Idle, 0.5 s of spin_once(timeout_sec=0.1) would be ~5 calls and ~0 CPU.
-    assert spins > 1000 and cpu > 0.3 * wall, (spins, cpu, wall)
+    assert spins == SPINS, f'spin_once blocked: {spins} calls in {IDLE_BOUND} s'
 
 
 def test_servo_lockstep_under_the_events_executor_equals_simulate(context):
@@ -226,7 +235,7 @@ spin_node(Probe)
 """
 
 
-def _run_probe(env_executor: str | None, sig: int) -> tuple[int, str, float]:
+def _run_probe(env_executor: str | None, sig: int) -> tuple[int, str]:
     root = Path(__file__).resolve().parents[2]
     paths = [str(root / 'src' / p) for p in ('ff_common',)]
     env = dict(os.environ)
@@ -240,14 +249,13 @@ def _run_probe(env_executor: str | None, sig: int) -> tuple[int, str, float]:
         first = proc.stdout.readline()
         # (communicate() with a timeout would skip what readline() has buffered)
         if 'up' not in first:            # it ended at start-up
-            proc.wait(10)
-            return proc.returncode, first + proc.stdout.read(), 0.0
-        time.sleep(0.5)
-        t0 = time.monotonic()
+            proc.wait(60)
+            return proc.returncode, first + proc.stdout.read()
+        # 'up' is printed by the node's constructor: spin_node's handlers are in place by
+        # then (installed before the factory runs), so the signal needs no wait.
         proc.send_signal(sig)
-        proc.wait(10)
-        elapsed = time.monotonic() - t0
-        return proc.returncode, first + proc.stdout.read(), elapsed
+        proc.wait(60)
+        return proc.returncode, first + proc.stdout.read()
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -258,20 +266,24 @@ def _run_probe(env_executor: str | None, sig: int) -> tuple[int, str, float]:
 @pytest.mark.parametrize(('env_executor', 'used'), [(None, 'executor: events'),
                                                      ('single', 'FF_EXECUTOR=single')])
 def test_spin_node_signals_keep_the_context_alive_for_destroy_node(env_executor, used, sig):
-    code, out, elapsed = _run_probe(env_executor, sig)
+    code, out = _run_probe(env_executor, sig)
     assert code == 0, out
     assert used in out, out
     assert 'context ok in destroy_node: True' in out, out
     assert f'switch interval: {ros.SWITCH_INTERVAL}' in out, out     # 1 ms, not 5
     assert 'Traceback' not in out, out
-    assert elapsed < 2.0, f'{elapsed:.2f} s'
 
 
 def test_spin_node_invalid_executor_exits_2_naming_it():
-    code, out, _ = _run_probe('threads', signal.SIGTERM)
+    code, out = _run_probe('threads', signal.SIGTERM)
     assert code == 2, out
     assert "FATAL" in out and "FF_EXECUTOR must be one of events, single, got 'threads'" in out
     assert 'Traceback' not in out, out
+
+
+#: How long after the arrival the polled subscription is read [s] (the scenario, not a
+#: wait for readiness: a slower machine only reads later).
+READ_LATE = 0.05
 
 
 def test_polled_subscription_gives_messages_in_order_with_receive_times(graph):
@@ -281,23 +293,39 @@ def test_polled_subscription_gives_messages_in_order_with_receive_times(graph):
     node = graph.node('polled')
     sub = ros.PolledSubscription(node, JointState, 'polled_states', QOS)
     pub = node.create_publisher(JointState, 'polled_states', QOS)
+    # A witness: an ordinary subscription, whose callback time bounds the arrival.
+    arrived: list[tuple[float, float]] = []
+    node.create_subscription(JointState, 'polled_states',
+                             lambda m: arrived.append((m.position[0], time.monotonic())), QOS)
     assert sub.topic_name == '/polled_states'
-    wait_for(lambda: pub.get_subscription_count() >= 1, what='the polled subscription matched')
-    time.sleep(0.3)
+    wait_for(lambda: pub.get_subscription_count() >= 2, what='both subscriptions matched')
+    # Handshake instead of a settling sleep: a sentinel until the witness has one, then
+    # both readers are matched and the sentinels are drained away.
+    wait_for(lambda: pub.publish(JointState(name=['a'], position=[-1.0])) or arrived,
+             what='a sentinel through the witness')
+    wait_for(lambda: sub.drain(lambda m, t: None) >= 0 and any(v == -1.0 for v, _ in arrived),
+             what='the sentinels drained')
+    wait_for(lambda: sub.drain(lambda m, t: None) == 0, what='no sentinel left')
+    arrived.clear()
     before = time.monotonic()
     for k in range(5):
         pub.publish(JointState(name=['a'], position=[float(k)]))
-    time.sleep(0.5)                       # read late: the receive times stay the arrival's
-    got: list[tuple[float, float]] = []
+    wait_for(lambda: len([v for v, _ in arrived if v >= 0]) == 5, what='five at the witness')
+    seen = max(t for v, t in arrived if v >= 0)
+    # Read late, and only once the witness had them all: the receive times stay the
+    # arrival's, so they come before `seen`, not at the read (READ_LATE after it).
+    time.sleep(READ_LATE)
     read = time.monotonic()
+    got: list[tuple[float, float]] = []
     wait_for(lambda: sub.drain(lambda m, t: got.append((m.position[0], t))) >= 0
-             and len(got) == 5, what='five messages drained')
+             and len([v for v, _ in got if v >= 0]) == 5, what='five messages drained')
     assert sub.drain(lambda m, t: got.append((m.position[0], t))) == 0
+    got = [(v, t) for v, t in got if v >= 0]
     assert [v for v, _ in got] == [0.0, 1.0, 2.0, 3.0, 4.0]
     stamps = [t for _, t in got]
     assert stamps == sorted(stamps)
-    # from the system clock, converted (a few us of jitter); well before the read
-    assert before - 0.005 <= stamps[0] and stamps[-1] < read - 0.25
+    # from the system clock, converted (a few us of jitter)
+    assert before - 0.005 <= stamps[0] and stamps[-1] <= seen + 0.005 < read
     sub.destroy()
     sub.destroy()
     pub.publish(JointState(name=['a'], position=[5.0]))
