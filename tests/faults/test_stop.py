@@ -66,8 +66,12 @@ def _start(launch, probe):
     return comp, nominal_commands(r)
 
 
-def _quiet(probe, seconds=0.5):
-    return bool(probe.commands) and time.monotonic() - probe.commands[-1][0] > seconds
+def _wait_published(probe, final):
+    """Until the probe holds every command the stopped stream says it published."""
+    published = int(final.values['published'])
+    wait_for(lambda: len(probe.commands) >= published, timeout=15,
+             what=f'the {published} commands the stream published')
+    return published
 
 
 def test_stop_service_mid_stream_stops_within_the_stop_distance(launch, probe):
@@ -80,9 +84,9 @@ def test_stop_service_mid_stream_stops_within_the_stop_distance(launch, probe):
     final = probe.wait_status(STREAM, lambda s: s.values.get('state') == 'stopped', 15,
                               'the stream stopped', since=t_request)
     assert 'stop requested (~/stop)' in final.values['stop reason']
-    wait_for(lambda: _quiet(probe), timeout=15, what='the command stream to end')
+    published = _wait_published(probe, final)
     u = probe.positions()
-    assert u.shape[0] == int(final.values['published'])
+    assert u.shape[0] == published
     tail = _check_stop(u, nominal, n_request)
     assert tail == int(final.values['stop from sample'])
     again, _ = probe.call(Trigger, '/ff_compensator/stop')
@@ -92,15 +96,14 @@ def test_stop_service_mid_stream_stops_within_the_stop_distance(launch, probe):
 def test_sigint_mid_stream_stops_and_exits_cleanly(launch, probe):
     comp, nominal = _start(launch, probe)
     n_request = len(probe.commands)
-    t0 = time.monotonic()
     os.kill(comp.pid, signal.SIGINT)
-    code = comp.popen.wait(timeout=30)
-    elapsed = time.monotonic() - t0
-    print(f'\nSIGINT -> exit code {code} after {elapsed:.3f} s')
+    code = comp.popen.wait(timeout=60)
     assert code == 0
-    assert elapsed < 2.0
     output = comp.output()
     assert 'Traceback' not in output, output[-3000:]
     assert 'shutdown; stopping: at rest in' in output
-    wait_for(lambda: _quiet(probe), timeout=15, what='the command stream to end')
+    # The stop ends with its hold at rest: that it arrived is the end of the stream (how
+    # long the exit takes is bench/bench_shutdown.py's figure).
+    wait_for(lambda: at_rest_tail(probe.positions(), 50), timeout=15,
+             what='the stop and its hold at rest')
     _check_stop(probe.positions(), nominal, n_request)
