@@ -172,6 +172,17 @@ class Probe:
         return wait_until(lambda: self.status(name, predicate, since), timeout,  # type: ignore[no-any-return]
                           f'{name}: {what}')
 
+    def assert_nothing_streamed(self, since: float, timeout: float = 20.0) -> Status:
+        """No command was streamed, as of the compensator's next stream status after
+        ``since`` (it publishes one every second): that status is 'idle' and the probe,
+        which records the command topic, holds no command. A positive signal that time
+        passed in the node, where a sleep would pass on a stalled machine by itself."""
+        after = self.wait_status(STREAM, lambda s: s.t > since, timeout,
+                                 'a stream status after the refusal', since=since)
+        assert after.values.get('state') == 'idle', after.values
+        assert not self.commands, f'{len(self.commands)} commands streamed'
+        return after
+
     # -- services -------------------------------------------------------------------
     def call(self, srv_type: Any, service: str, timeout: float = 10.0,
              request: Any = None) -> tuple[Any, float]:

@@ -44,8 +44,7 @@ def test_start_far_from_r0_is_refused(launch, probe):
     for name, actual, expected in zip(('joint1', 'joint2'), y0, r[0], strict=True):
         assert (f'{name} is at {actual:.6f} rad, the trajectory starts at {expected:.6f} rad'
                 in err.message)
-    time.sleep(1.0)
-    assert not probe.commands
+    probe.assert_nothing_streamed(since=err.t)
 
 
 def test_start_far_from_r0_with_approach_streams_within_w_max(launch, probe):
@@ -95,8 +94,7 @@ def test_rejection_then_start_service_streams_nothing(launch, probe):
     response, _ = probe.call(Trigger, '/ff_compensator/start')
     assert not response.success
     assert 'no valid trajectory' in response.message
-    time.sleep(1.0)
-    assert not probe.commands
+    probe.assert_nothing_streamed(since=time.monotonic())
     # The node is not wedged: the next valid trajectory starts on ~/start.
     t2 = time.monotonic()
     probe.taught.publish(trajectory_msg(r))
@@ -118,8 +116,7 @@ def test_unknown_joints_are_rejected_naming_them(launch, probe):
     print(f'\n{err.message}')
     assert "['shoulder', 'elbow']" in err.message
     assert 'joint1' in err.message and 'joint2' in err.message    # the joints heard
-    time.sleep(1.0)
-    assert not probe.commands
+    probe.assert_nothing_streamed(since=err.t)
 
 
 def test_refusal_message_is_well_formed():

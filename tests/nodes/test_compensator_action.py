@@ -291,13 +291,20 @@ def test_a_future_stamp_is_when_the_first_sample_is_due(graph):
     start = now + 1_500_000_000
     goal.trajectory.header.stamp.sec, goal.trajectory.header.stamp.nanosec = divmod(
         start, 1_000_000_000)
+    clock = cell.comp.get_clock()
+    arrivals: list[int] = []                     # node-clock time of each command [ns]
+    cell.robot.node.create_subscription(
+        Float64MultiArray, COMMANDS, lambda _: arrivals.append(clock.now().nanoseconds),
+        QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    wait_for(lambda: cell.comp.controller_pub.get_subscription_count() >= 2,
+             what='the arrival recorder matched')
     handle = _accepted(cell, goal)
-    wait_for(lambda: cell.comp.streamer is not None, what='the stream prepared')
-    time.sleep(0.5)
-    assert not cell.commands                     # not due yet
     future = handle.get_result_async()
     wait_for(future.done, timeout=20, what='the goal result')
     assert future.result().result.error_code == Result.SUCCESSFUL
+    # Nothing went out before the stamp: the first command arrived at or after it (a
+    # slow machine only makes it later). Ordering, not a wait.
+    assert arrivals and arrivals[0] >= start, (arrivals[:1], start)
 
 
 def test_latched_taught_data_starts_on_receipt_whatever_its_stamp(graph):
