@@ -42,6 +42,8 @@ NAMES = ('joint1', 'joint2')
 STREAM = '/ff_compensator: stream'
 SELECTION = '/ff_compensator: selection'
 DRIVE = '/servo_sim: drive'
+#: The compensator's stream states with no stream running (none yet, or one ended).
+NOT_STREAMING = ('idle', 'complete', 'stopped')
 #: Deep and reliable: the probe must not lose a sample of a 2 ms stream.
 RECORD_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
 ERROR = 2
@@ -174,12 +176,12 @@ class Probe:
 
     def assert_nothing_streamed(self, since: float, timeout: float = 20.0) -> Status:
         """No command was streamed, as of the compensator's next stream status after
-        ``since`` (it publishes one every second): that status is 'idle' and the probe,
+        ``since`` (it publishes one every second): no stream runs and the probe,
         which records the command topic, holds no command. A positive signal that time
         passed in the node, where a sleep would pass on a stalled machine by itself."""
         after = self.wait_status(STREAM, lambda s: s.t > since, timeout,
                                  'a stream status after the refusal', since=since)
-        assert after.values.get('state') == 'idle', after.values
+        assert after.values.get('state') in NOT_STREAMING, after.values
         assert not self.commands, f'{len(self.commands)} commands streamed'
         return after
 

@@ -33,6 +33,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from ros_helpers import FakeRobot, ramp_trajectory, trajectory_msg, wait_for
+from faults.cell import NOT_STREAMING
 from ff_compensator.node import STOP_HOLD, TAUGHT_QOS, CompensatorNode
 
 pytestmark = pytest.mark.ros
@@ -84,6 +85,18 @@ class Cell:
                  what=f'{topic} status at level {level!r} matching {pattern!r} '
                       f'(got {[(d.level, d.message) for d in self.statuses(topic)]})')
         return found[0]
+
+    def assert_nothing_streamed(self, before: int = 0, timeout: float = 20.0) -> None:
+        """Nothing streamed since ``len(self.got) == before``, as of the node's next
+        'stream' status (published every second): no stream runs and no command came.
+        Time passed in the node, which a sleep cannot show on a stalled machine."""
+        mark = len(self.diags)
+        wait_for(lambda: any(d.name == '/ff_compensator: stream' for d in self.diags[mark:]),
+                 timeout=timeout, what='the next stream status')
+        latest = [d for d in self.diags[mark:] if d.name == '/ff_compensator: stream'][-1]
+        values = {kv.key: kv.value for kv in latest.values}
+        assert values.get('state') in NOT_STREAMING, values
+        assert len(self.got) == before, f'{len(self.got) - before} commands streamed'
 
     def wait_stream_end(self, timeout: float = 20.0) -> dict[str, str]:
         """Wait until the stream has ended and every sample arrived; its 'stream' values."""
@@ -151,10 +164,9 @@ FAST = _scaled_ramp(1500, 3.2)
 
 
 def _assert_nothing_streamed(cell: Cell) -> None:
-    time.sleep(0.3)                     # longer than start_delay: a stream would have begun
     assert cell.comp.prepared is None
     assert cell.comp.streamer is None
-    assert not cell.got
+    cell.assert_nothing_streamed()
 
 
 def _assert_controlled_stop(u: np.ndarray, nominal: np.ndarray, stop_from: int) -> None:
@@ -320,8 +332,7 @@ def test_approach_from_away_then_refused_without(graph):
     assert re.search(r"the robot is not at the trajectory's start: joint1 is at 0\.300000 rad, "
                      r'the trajectory starts at 0\.000000 rad .*start_tolerance 0\.01 rad',
                      status.message), status.message
-    time.sleep(0.3)
-    assert len(cell.got) == before
+    cell.assert_nothing_streamed(before)
 
 
 # -- 4. ~/stop mid-stream -------------------------------------------------------------
@@ -427,8 +438,7 @@ def test_deactivate_mid_stream_stops_then_refuses_until_activated(graph):
     cell.pub.publish(_good())
     status = cell.wait_status('selection', DiagnosticStatus.ERROR, 'taught_data rejected')
     assert 'the node is not active (lifecycle)' in status.message
-    time.sleep(0.3)
-    assert len(cell.got) == before
+    cell.assert_nothing_streamed(before)
 
     # Active again: accepted and streamed whole.
     cell.follow = True
@@ -454,8 +464,7 @@ def test_cleanup_forgets_prepared_trajectory(graph):
     response = cell.call('start')
     assert not response.success
     assert response.message == 'no valid trajectory prepared'
-    time.sleep(0.3)
-    assert not cell.got
+    cell.assert_nothing_streamed()
 
 
 # -- 7. stall policy ------------------------------------------------------------------

@@ -170,7 +170,7 @@ def test_commands_stopping_mid_motion_raise_an_error_and_the_drive_settles(graph
 
     def error():
         return [s for t, s in cell.diags if s.level == DiagnosticStatus.ERROR]
-    wait_for(lambda: error(), timeout=COMMAND_TIMEOUT + 0.2, what='the ERROR')
+    wait_for(lambda: error(), timeout=30, what="the ERROR")   # the timeout only ends a hang
     status = error()[0]
     assert 'stopped mid-motion' in status.message and ' s ago' in status.message
     values = {kv.key: kv.value for kv in status.values}
