@@ -14,7 +14,8 @@ PYTEST_ARGS ?=
 PACKAGES := ff_common ff_compensator servo_sim trajectory_planner ff_bringup
 LINT_PATHS := src tests bench docs tools
 
-.PHONY: all setup build lint demo test bench table1 reference clean distclean
+.PHONY: all setup build lint demo test test-slow test-all test-busy bench table1 reference \
+	clean distclean
 
 all: demo
 
@@ -67,8 +68,24 @@ lint: setup
 	MYPYPATH=$$(printf 'src/%s:' $(PACKAGES)) $(VENV)/bin/mypy $(addprefix -p ,$(PACKAGES))
 	$(VENV)/bin/python tools/check_function_length.py src
 
+# `make test` is the quick suite (under 10 minutes on a quiet machine of 2 cores): every
+# test not marked `slow`. `make test-slow` runs the slow ones (the fault suite, every
+# reference bag's report, the process shutdowns...); .ci/run runs both, then the
+# process-level tests again beside two busy loops (`make test-busy`).
+PYTEST_MARKERS ?= not slow
+BUSY_PATHS := tests/nodes tests/faults
+
 test: lint build
+	$(RUN) python -m pytest -m '$(PYTEST_MARKERS)' $(PYTEST_ARGS)
+
+test-slow: build
+	$(RUN) python -m pytest -m slow $(PYTEST_ARGS)
+
+test-all: lint build
 	$(RUN) python -m pytest $(PYTEST_ARGS)
+
+test-busy: build
+	$(RUN) tools/busy 2 python -m pytest $(BUSY_PATHS) $(PYTEST_ARGS)
 
 # Each bench's stdout goes to the terminal (unbuffered: -u) and to $(BENCH_OUT)/<bench>.txt;
 # then bench/summary.py prints one table of every figure beside its baseline from those

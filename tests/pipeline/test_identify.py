@@ -80,8 +80,9 @@ def test_cli_recovers_reference_gains(positions_only, tmp_path, capsys):
     assert cfg.gains(3)[0] == pytest.approx([KV] * 3, rel=RTOL)
 
 
-@pytest.mark.parametrize(('bag', 'positions_only'), [(BAG, False), (BAG, True),
-                                                     (SATURATED, False), (SATURATED, True)])
+@pytest.mark.parametrize(('bag', 'positions_only'), [
+    (BAG, False), pytest.param(BAG, True, marks=pytest.mark.slow),
+    (SATURATED, False), pytest.param(SATURATED, True, marks=pytest.mark.slow)])
 def test_estimates_within_tolerance(bag, positions_only):
     run = load_run(bag)
     sig = recorded_signals(run, range(3), positions_only=positions_only)
@@ -118,7 +119,8 @@ POSITIONS_ONLY = ('zoh_mu_m_plant', 'zoh_robust_plant')
 
 @pytest.mark.parametrize(('bag', 'positions_only'), [
     *[(b, False) for b in PLANT_BAGS],
-    *[(b, True) for b in PLANT_BAGS if b.name in POSITIONS_ONLY]],
+    *[pytest.param(b, True, marks=pytest.mark.slow) for b in PLANT_BAGS
+      if b.name in POSITIONS_ONLY]],
     ids=lambda v: v.name if isinstance(v, Path) else ('positions' if v else 'w'))
 def test_estimates_on_the_mismatched_plant(bag, positions_only):
     """17-bit feedback quantization inside the loop: within the stated 1.5 %; with w and

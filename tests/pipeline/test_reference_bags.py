@@ -49,6 +49,18 @@ ROWS = ('uncompensated', 'zoh_mu-40', 'zoh_mu_m', 'zoh_mu_exact', 'zoh_mu-1500',
 #: Each row's run on the mismatched plant (table1.MISMATCHED_PLANT).
 PLANT_ROWS = tuple(name + PLANT_SUFFIX for name in ROWS)
 BAGS = ROWS + PLANT_ROWS
+#: Bags whose report is recomputed in ``make test`` (the paper's pole, no compensation, the
+#: optimal selection with tustin, one mismatched run); every other bag's recomputation
+#: (about 6 s each) is ``slow``, run by .ci/run and ``make test-slow``.
+QUICK = ('uncompensated', 'zoh_mu_m', 'tustin_optimal', 'zoh_mu_m_plant')
+
+
+def _split(names: tuple[str, ...]) -> list[Any]:
+    """``names`` as parameters, all but QUICK marked slow."""
+    return [name if name in QUICK else pytest.param(name, marks=pytest.mark.slow)
+            for name in names]
+
+
 FIGURES = (FIG8_NAME, FIG9_NAME, FIG_ERROR_NAME)
 
 #: report.json keys whose values are read from the bag (recorded parameters, the
@@ -207,7 +219,7 @@ def _assert_report_current(stored: dict[str, Any], fresh: dict[str, Any]) -> Non
     _assert_error_vs_mu(fresh['error_vs_mu'], stored['error_vs_mu'])
 
 
-@pytest.mark.parametrize('name', ROWS)
+@pytest.mark.parametrize('name', _split(ROWS))
 def test_report_beside_the_bag_is_current(name, recompute):
     stored = json.loads((REFERENCE / name / 'report.json').read_text())
     fresh = recompute(name).numbers
@@ -215,7 +227,7 @@ def test_report_beside_the_bag_is_current(name, recompute):
     _assert_report_current(stored, fresh)
 
 
-@pytest.mark.parametrize('name', PLANT_ROWS)
+@pytest.mark.parametrize('name', _split(PLANT_ROWS))
 def test_plant_report_beside_the_bag_is_current(name, recompute):
     """The mismatched runs' reports, compared like the ideal ones (a run the compensator
     stopped is incomplete: table1 marks it)."""
@@ -223,12 +235,12 @@ def test_plant_report_beside_the_bag_is_current(name, recompute):
     _assert_report_current(stored, recompute(name).numbers)
 
 
-@pytest.mark.parametrize('name', BAGS)
+@pytest.mark.parametrize('name', _split(BAGS))
 def test_report_text_is_current(name, recompute):
     assert recompute(name).text == (REFERENCE / name / TEXT_NAME).read_text()
 
 
-@pytest.mark.parametrize('name', BAGS)
+@pytest.mark.parametrize('name', _split(BAGS))
 def test_figures_are_current(name, recompute):
     """Same pixels (PNG bytes may differ with the zlib build; the pixels may not)."""
     for fig in FIGURES:
@@ -253,6 +265,7 @@ def _assert_plant_row(name: str, plant: dict[str, Any], numbers: dict[str, Any])
             (name, key)
 
 
+@pytest.mark.slow
 def test_table1_matches_the_reports(recompute):
     """bags/reference/table1.json holds each run's report numbers (in mm), table1.txt its
     rendering by ``format_table``."""
