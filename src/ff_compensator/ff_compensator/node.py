@@ -377,7 +377,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         if request is not None:
             source, goal = request.source, request.goal
         if not keep_current:
-            status = (DiagnosticStatus.ERROR, f'{source} rejected: {what}', [])
+            status: tuple[bytes, str, list[tuple[str, str]]] = (
+                DiagnosticStatus.ERROR, f'{source} rejected: {what}', [])
             with self._lock:
                 self.prepared = None
                 self._run = None
