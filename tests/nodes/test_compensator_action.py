@@ -13,7 +13,7 @@ Float64MultiArray commands (a perfect drive), or holds still (a blocked joint).
 
 from __future__ import annotations
 
-import time
+import threading
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -324,8 +324,10 @@ def test_latched_taught_data_starts_on_receipt_whatever_its_stamp(graph):
     wait_for(lambda: topic.get_subscription_count() >= 1, what='the topic matched')
     wait_for(lambda: not cell.comp.busy(), what='the node idle')
     cell.follow = False
-    cell.robot.positions = list(_profile(np.zeros(1))[0][0])      # back at the start
-    time.sleep(0.1)
+    start = list(_profile(np.zeros(1))[0][0])
+    cell.robot.positions = start                                   # back at the start
+    wait_for(lambda: np.allclose(cell.comp.feedback.last(list(CONTROLLER)), start),
+             what='the robot heard back at the start')
     topic.publish(traj)
     wait_for(lambda: 'send stamp 0 to start now' in cell.comp._selection_status[1],
              what='the refusal')
@@ -350,7 +352,18 @@ def test_a_trajectory_before_the_first_joint_states_waits_for_them(graph):
     wait_for(lambda: latched.get_subscription_count() >= 1, what='taught_data matched')
     latched.publish(sparse_goal(order=CONTROLLER).trajectory)
     wait_for(lambda: comp.busy(), what='preparing')
-    time.sleep(0.5)                                 # no robot yet: the worker waits
+    # No robot yet: the worker waits, reading the feedback every 10 ms on its own thread
+    # (seen, not slept for: a few of those reads from the worker).
+    worker_reads = []
+    read = comp._read_feedback
+
+    def counted() -> None:
+        if threading.current_thread().name == 'ff_prepare':
+            worker_reads.append(1)
+        read()
+
+    comp._read_feedback = counted
+    wait_for(lambda: len(worker_reads) >= 5, what='the worker waiting for joint_states')
     assert comp.prepared is None and comp.busy()
     FakeRobot(probe, names=CONTROLLER, positions=_profile(np.zeros(1))[0][0])
     wait_for(lambda: comp.streams_completed == 1, timeout=20, what='the stream')

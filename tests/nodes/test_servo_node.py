@@ -96,11 +96,20 @@ def test_wall_clock_mode_runs_its_own_clock_and_holds(graph):
     stream.start()
     assert stream.join(10.0)
     wait_for(lambda: servo.drive is not None and servo.holds >= 10, what='holds counted')
-    import time
-    time.sleep(0.4)                # > idle_timeout after the last command
+    # Idle after idle_timeout: the step count stands still over 150 joint_states
+    # broadcasts (0.3 s of the node's own T clock, longer than idle_timeout), counted
+    # in the node's messages rather than slept, so a stalled machine cannot fake it.
+    mark = [-1, 0]
+
+    def parked() -> bool:
+        steps, seen = servo.drive.steps, len(states)
+        if steps != mark[0]:
+            mark[:] = [steps, seen]
+            return False
+        return seen - mark[1] >= 150
+
+    wait_for(parked, timeout=30, what='the drive to idle after idle_timeout')
     steps = servo.drive.steps
-    time.sleep(0.3)
-    assert servo.drive.steps == steps, 'the drive should idle after idle_timeout'
     # joint_states is broadcast every T also before the first command and while the
     # drive is parked (unchanged state), so there are more messages than steps.
     assert steps >= 200 and len(states) > steps
