@@ -7,7 +7,6 @@ a private context and an executor spinning in a background thread).
 from __future__ import annotations
 
 import subprocess
-import time
 
 import numpy as np
 import pytest
@@ -126,8 +125,6 @@ def test_bad_scenario_publishes_nothing_and_stays_up(probe, tmp_path):
     bad.write_text(yaml.safe_dump(data))
     node = probe.start(scenario=str(bad))
     assert node.planned is None
-    time.sleep(1.0)
-    assert not (probe.trajectories or probe.paths)
     response = probe.replan(node)  # the node is up and still refuses
     assert not response.success
     assert 'waypoint 2 at (0.9, 0, 0.3) m is unreachable' in response.message
@@ -136,6 +133,11 @@ def test_bad_scenario_publishes_nothing_and_stays_up(probe, tmp_path):
     response = probe.replan(node)  # a later valid replan works
     assert response.success, response.message
     wait_for(lambda: probe.trajectories and probe.paths, timeout=5.0, what='taught_data and path')
+    # Nothing came before it: the outputs are latched and in order, so a publication of
+    # the bad scenario would have arrived first (a positive signal, not a sleep).
+    assert len(probe.trajectories) == len(probe.paths) == 1
+    assert node.planned is not None and len(probe.trajectories[0].points) == \
+        len(node.planned.taught.positions)
 
 
 def test_bad_override_at_start_up_is_refused_and_publishes_nothing(probe):
@@ -144,11 +146,10 @@ def test_bad_override_at_start_up_is_refused_and_publishes_nothing(probe):
     reason = r'period must be a finite number >= 0 \(0 = use the scenario file\), got -0\.002'
     with pytest.raises(PlannerConfigError, match=reason):
         probe.start(period=-0.002)
-    time.sleep(0.5)
-    assert not probe.trajectories
     node = probe.start(period=0.0)  # the same parameter corrected: plans and publishes
     assert node.planned is not None
     wait_for(lambda: probe.trajectories, timeout=5.0, what='taught_data')
+    assert len(probe.trajectories) == 1          # the refused node published nothing
 
 
 def test_bad_override_at_start_up_exits_with_code_2():
