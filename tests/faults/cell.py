@@ -132,9 +132,9 @@ class Probe:
         self.inputs: list[tuple[float, JointState]] = []
         self.statuses: list[Status] = []
         node = self.node
-        node.create_subscription(JointState, 'modified_taught_data',
-                                 lambda m: self.commands.append((time.monotonic(), m)),
-                                 RECORD_QOS)
+        self.command_sub = node.create_subscription(
+            JointState, 'modified_taught_data',
+            lambda m: self.commands.append((time.monotonic(), m)), RECORD_QOS)
         node.create_subscription(JointState, 'joint_states',
                                  lambda m: self.states.append((time.monotonic(), m)),
                                  RECORD_QOS)
@@ -233,7 +233,12 @@ def start_cell(launch: Callable[..., Process], probe: Probe, r0: Sequence[float]
                'the command stream and joint_states subscriptions')
     if servo_proc is not None:
         wait_alive(procs, lambda: probe.states, 60, 'the servo broadcasting joint_states')
-    time.sleep(0.5)      # let the matches settle both ways (reliable handshakes)
+    # Matched both ways, shown by signals rather than a settling sleep: the probe's command
+    # reader sees the compensator's writer, and the compensator's /diagnostics (its
+    # periodic status) reach the probe, so its graph and its publishers are up.
+    wait_alive(procs, lambda: probe.command_sub.get_publisher_count() >= 1, 60,
+               'the command stream matched at the probe')
+    wait_alive(procs, lambda: probe.latest(STREAM), 60, "the compensator's stream status")
     return servo_proc, comp
 
 
