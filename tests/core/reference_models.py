@@ -41,12 +41,13 @@ def drive_matrices(kv: float, period: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def simulate_plain(u: np.ndarray, kp: float, kv: float, period: float,
-                   w_max: float | None = None
+                   w_max: float | None = None, initial: np.ndarray | None = None
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per-sample servo loop of DESIGN.md 2; returns y, y', w (N, J) and clipped (N, J).
 
     ``clipped[n, j]`` is True where the unclipped ``|Kp (u - y)|`` exceeded w_m,
-    i.e. where the clip was active.
+    i.e. where the clip was active. The drive starts at rest on ``initial`` (J,)
+    [rad], default ``u[0]``.
     """
     u = np.asarray(u, dtype=float)
     ad, bd = drive_matrices(kv, period)
@@ -56,7 +57,7 @@ def simulate_plain(u: np.ndarray, kp: float, kv: float, period: float,
     w = np.empty((n_samples, n_joints))
     clipped = np.zeros((n_samples, n_joints), dtype=bool)
     for j in range(n_joints):
-        x = np.array([u[0, j], 0.0])
+        x = np.array([u[0, j] if initial is None else float(initial[j]), 0.0])
         for n in range(n_samples):
             y[n, j], v[n, j] = x
             wn = kp * (u[n, j] - x[0])

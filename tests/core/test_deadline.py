@@ -134,6 +134,22 @@ def test_replace_tail_refuses_to_go_back():
         s.replace_tail(lambda n_next: -1, 'x')
 
 
+def test_a_stop_during_the_start_delay_ends_the_stream_at_once():
+    """A stream started an hour ahead and stopped before its first sample ends then, not
+    at its start (the stream thread, waiting for t0, is woken; nothing is published)."""
+    published: list[int] = []
+    done = threading.Event()
+    s = DeadlineStreamer(T, 10, lambda n, ns: published.append(n),
+                         on_done=lambda stats: done.set())
+    s.start(delay=3600.0)
+    assert s.running
+    assert s.replace_tail(lambda n_next: n_next, 'stop requested') == 0
+    assert done.wait(60.0), 'the stream still waits for its start'     # a hang's bound
+    assert s.join(60.0) and not s.running
+    assert published == [] and s.stats.stop_reason == 'stop requested'
+    assert not s.stats.complete
+
+
 @pytest.mark.parametrize('kwargs, match', [
     ({'on_stall': 'skip'}, r"on_stall must be one of \('shift', 'catch_up', 'abort'\), got 'skip'"),
     ({'stall_budget': 0.0}, r'stall_budget must be a finite number > 0 s, got 0.0'),

@@ -34,6 +34,7 @@ from trajectory_msgs.msg import JointTrajectory
 from ff_compensator.compensator import compensate
 from ff_compensator.node import TAUGHT_QOS
 from ff_compensator.pole_selection import select_pole_for_trajectory
+from ros_helpers import STILL_ROBOT_MODEL_TOLERANCE
 
 KP, KV, W_MAX, T = 37.5, 150.0, 0.7, 0.002
 #: The compensator's default max_acceleration [rad/s^2] (controlled stop).
@@ -219,7 +220,8 @@ def start_cell(launch: Callable[..., Process], probe: Probe, r0: Sequence[float]
         servo_proc = launch('servo_sim', {'joint_names': list(names),
                                           'initial_positions': [float(v) for v in r0],
                                           **(servo or {})})
-    patience = {'feedback_timeout': FAKE_ROBOT_FEEDBACK_TIMEOUT} if r0 is None else {}
+    patience = {'feedback_timeout': FAKE_ROBOT_FEEDBACK_TIMEOUT,
+                'model_tolerance': STILL_ROBOT_MODEL_TOLERANCE} if r0 is None else {}
     comp = launch('ff_compensator', {'start_delay': 0.1,
                                      'wait_for_subscribers': 1 if r0 is None else 2,
                                      **patience, **(compensator or {})})

@@ -28,7 +28,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from control_msgs.action import FollowJointTrajectory
 from control_msgs.msg import JointTolerance
-from ros_helpers import FakeRobot, wait_for
+from ros_helpers import STILL_ROBOT_MODEL_TOLERANCE, FakeRobot, wait_for
 from ff_compensator.node import CompensatorNode
 
 pytestmark = pytest.mark.ros
@@ -90,6 +90,8 @@ class Cell:
 
 def _cell(graph, *, follow: bool = True, **params: Any) -> Cell:
     params.setdefault('feedback_timeout', 1.0)     # one loaded executor serves everything
+    # The FakeRobot jumps to each command (or rests): not the model's loop.
+    params.setdefault('model_tolerance', STILL_ROBOT_MODEL_TOLERANCE)
     overrides = [Parameter('start_delay', value=0.05), Parameter('command_topic', value=COMMANDS),
                  Parameter('command_joints', value=list(CONTROLLER))]
     overrides += [Parameter(k, value=v) for k, v in params.items()]

@@ -32,7 +32,8 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from ros_helpers import FakeRobot, ramp_trajectory, trajectory_msg, wait_for
+from ros_helpers import (STILL_ROBOT_MODEL_TOLERANCE, FakeRobot, ramp_trajectory,
+                         trajectory_msg, wait_for)
 from faults.cell import NOT_STREAMING
 from ff_compensator.node import STOP_HOLD, TAUGHT_QOS, CompensatorNode
 
@@ -128,6 +129,8 @@ def _setup(graph, *, robot_at: Any = R0, robot: bool = True, follow: bool = True
     # this loaded machine joint_states can be 0.15 s late, so the feedback gets 1 s
     # unless a test is about staleness.
     params.setdefault('feedback_timeout', 1.0)
+    # The FakeRobot jumps to each command (or rests): not the model's loop.
+    params.setdefault('model_tolerance', STILL_ROBOT_MODEL_TOLERANCE)
     overrides = [Parameter('start_delay', value=0.05), Parameter('wait_for_subscribers', value=1)]
     overrides += [Parameter(k, value=v) for k, v in params.items()]
     comp = graph.add(CompensatorNode(context=graph.context, parameter_overrides=overrides))

@@ -19,7 +19,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from ros_helpers import FakeRobot, ramp_trajectory, trajectory_msg, wait_for
+from ros_helpers import (STILL_ROBOT_MODEL_TOLERANCE, FakeRobot, ramp_trajectory,
+                         trajectory_msg, wait_for)
 from ff_compensator.compensator import compensate
 from ff_compensator.node import TAUGHT_QOS, CompensatorNode
 from ff_compensator.pole_selection import select_pole_for_trajectory
@@ -29,6 +30,7 @@ STREAM_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def _setup(graph, **params):
+    params.setdefault('model_tolerance', STILL_ROBOT_MODEL_TOLERANCE)   # the robot rests
     overrides = [Parameter('start_delay', value=0.05), Parameter('wait_for_subscribers', value=1)]
     overrides += [Parameter(k, value=v) for k, v in params.items()]
     comp = graph.add(CompensatorNode(context=graph.context, parameter_overrides=overrides))

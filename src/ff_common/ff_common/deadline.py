@@ -296,7 +296,8 @@ class DeadlineStreamer:
         Returns
         -------
         int
-            The total in force afterwards.
+            The total in force afterwards. A total of ``n_next`` (nothing left to
+            send) ends the stream at once, also while it waits for its first sample.
         """
         with self._lock:
             n_next = self.stats.published
@@ -309,6 +310,10 @@ class DeadlineStreamer:
                 raise ValueError(msg)
             self.stats.total = total
             self.stats.stop_reason = reason
+            if total <= n_next:
+                # Nothing is left to send: end the wait for the next due time now, or a
+                # stream that had not begun (a start delay) would end only at its start.
+                self._stop.set()
         return total
 
     def join(self, timeout: float | None = None) -> bool:

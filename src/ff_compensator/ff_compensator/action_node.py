@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 from .config import CompensatorConfig
 from .goal import (INVALID_GOAL, INVALID_JOINTS, GoalError, Tolerance, Tolerances,
                    command_order)
+from .model_watch import ModelWatch
 from .prepare import Prepared
 
 __all__ = ['GoalRun', 'Request', 'Run', 'cdr_request', 'goal_request', 'check_joints',
@@ -99,6 +100,8 @@ class Run:
     tolerances: Tolerances
     delay: float
     order: NDArray[np.intp] | None = None
+    #: The predicted response the watchdog compares the robot with (None: not watched).
+    model: ModelWatch | None = None
 
 
 def check_joints(names: Sequence[str], cfg: CompensatorConfig) -> None:

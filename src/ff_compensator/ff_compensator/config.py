@@ -154,6 +154,18 @@ class CompensatorConfig:
     goal_time : float
         Time [s] after the trajectory's end within which ``goal_tolerance`` must
         be met; 0 = no limit (a JTC's ``constraints.goal_time``).
+    model_tolerance : float
+        Largest distance [rad] between the robot's joint_states and the response
+        the model predicts for the commands sent (:mod:`ff_compensator.model_watch`)
+        before a running stream ends with a controlled stop; 0 (default) derives
+        it per joint from the model, the trajectory and ``resolution``.
+
+    Notes
+    -----
+    Bounds that keep every stop possible and every wait bounded (the constants
+    above :func:`problems`): ``period`` <= 0.1 s, ``max_acceleration`` >=
+    0.01 rad/s^2, ``feedback_timeout`` <= 1 s, ``feedback_wait`` <= 60 s,
+    ``start_delay`` <= 60 s.
     """
 
     kv: float | tuple[float, ...] = 150.0
@@ -192,6 +204,7 @@ class CompensatorConfig:
     controller_action: str = '/joint_trajectory_controller/follow_joint_trajectory'
     goal_tolerance: tuple[float, ...] = (0.0,)
     goal_time: float = 0.0
+    model_tolerance: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ('kv', 'kp'):      # a list (from YAML or a recorded bag): a tuple
@@ -261,10 +274,43 @@ def _choice(name: str, value: Any, allowed: tuple[str, ...]) -> str | None:
     return None
 
 
+#: Bounds of the parameters that could make a stop impossible or a wait unbounded.
+#: MAX_PERIOD [s]: drives run their position loop every 1-10 ms; 0.1 s is ten times the
+#: slowest, and the model's sampled loop (Kp 37.5 1/s) stops being a servo loop beyond it.
+MAX_PERIOD = 0.1
+#: MIN_ACCELERATION [rad/s^2]: the controlled stop decelerates at max_acceleration; from
+#: 1 rad/s it then takes at most 100 s (50 000 samples of 2 ms). Below it a stop can take
+#: hours, and its plan gigabytes (1e-9 asked for 115 GiB).
+MIN_ACCELERATION = 0.01
+#: MAX_FEEDBACK_TIMEOUT [s]: how long the robot may go unseen while it is commanded. At
+#: w_max = 0.7 rad/s a joint can move 0.7 rad in 1 s; a longer blind interval is no watch.
+MAX_FEEDBACK_TIMEOUT = 1.0
+#: MAX_FEEDBACK_WAIT [s]: the wait for a joint never heard (5 s by default).
+MAX_FEEDBACK_WAIT = 60.0
+#: MAX_START_DELAY [s]: the node's own start delay; a header.stamp may not ask for more
+#: either (ff_compensator.goal.MAX_START_WAIT).
+MAX_START_DELAY = 60.0
+
+
+def _bounded(name: str, value: Any, low: float, high: float, unit: str,
+             low_open: bool = False) -> str | None:
+    """A finite number in [low, high] (or (low, high] with ``low_open``), naming the bounds."""
+    ok = (isinstance(value, (int, float)) and not isinstance(value, bool)
+          and math.isfinite(value) and (value > low if low_open else value >= low)
+          and value <= high)
+    if ok:
+        return None
+    bounds = f'> {low:g}' if low_open else f'>= {low:g}'
+    if math.isfinite(high):
+        bounds += f' and <= {high:g}'
+    return f'{name} must be a finite number {bounds} {unit}, got {value!r}'
+
+
 def problems(cfg: CompensatorConfig) -> list[str]:
     """Every reason ``cfg`` is invalid, each naming the field and its value."""
     out = [_gain(name, getattr(cfg, name)) for name in ('kv', 'kp')]
-    out += [_positive(name, getattr(cfg, name)) for name in ('w_max', 'period')]
+    out.append(_positive('w_max', cfg.w_max))
+    out.append(_bounded('period', cfg.period, 0.0, MAX_PERIOD, 's', low_open=True))
     if not (isinstance(cfg.p, (int, float)) and 0.0 < cfg.p < 1.0):
         out.append(f'p must be in (0, 1), got {cfg.p!r}')
     out.append(_choice('selection', cfg.selection, get_args(Selection)))
@@ -291,9 +337,7 @@ def problems(cfg: CompensatorConfig) -> list[str]:
     if isinstance(cfg.qos_depth, bool) or not isinstance(cfg.qos_depth, int) \
             or cfg.qos_depth < 1:
         out.append(f'qos_depth must be an integer >= 1, got {cfg.qos_depth!r}')
-    if not (isinstance(cfg.start_delay, (int, float)) and math.isfinite(cfg.start_delay)
-            and cfg.start_delay >= 0):
-        out.append(f'start_delay must be a finite number >= 0 s, got {cfg.start_delay!r}')
+    out.append(_bounded('start_delay', cfg.start_delay, 0.0, MAX_START_DELAY, 's'))
     if isinstance(cfg.wait_for_subscribers, bool) \
             or not isinstance(cfg.wait_for_subscribers, int) or cfg.wait_for_subscribers < 0:
         out.append(f'wait_for_subscribers must be an integer >= 0, '
@@ -340,12 +384,14 @@ def _output_problems(cfg: CompensatorConfig) -> list[str | None]:
 
 def _cell_problems(cfg: CompensatorConfig) -> list[str | None]:
     """The feedback, limits, stall and lifecycle fields (the cell contract, DESIGN.md 3)."""
-    out = [_positive(name, getattr(cfg, name))
-           for name in ('feedback_timeout', 'max_velocity', 'max_acceleration', 'stall_budget')]
-    fw = cfg.feedback_wait
-    if not (isinstance(fw, (int, float)) and not isinstance(fw, bool) and math.isfinite(fw)
-            and fw >= 0):
-        out.append(f'feedback_wait must be a finite number >= 0 s, got {fw!r}')
+    out = [_positive(name, getattr(cfg, name)) for name in ('max_velocity', 'stall_budget')]
+    out.append(_bounded('feedback_timeout', cfg.feedback_timeout, 0.0, MAX_FEEDBACK_TIMEOUT,
+                        's', low_open=True))
+    out.append(_bounded('max_acceleration', cfg.max_acceleration, MIN_ACCELERATION, math.inf,
+                        'rad/s^2'))
+    out.append(_bounded('feedback_wait', cfg.feedback_wait, 0.0, MAX_FEEDBACK_WAIT, 's'))
+    out.append(_bounded('model_tolerance', cfg.model_tolerance, 0.0, math.inf,
+                        'rad (0 = derived from the model)'))
     if not (isinstance(cfg.start_tolerance, (int, float)) and math.isfinite(cfg.start_tolerance)
             and cfg.start_tolerance >= 0):
         out.append(f'start_tolerance must be a finite number >= 0 rad, '

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 __all__ = ['SUCCESSFUL', 'INVALID_GOAL', 'INVALID_JOINTS', 'OLD_HEADER_TIMESTAMP',
            'PATH_TOLERANCE_VIOLATED', 'GOAL_TOLERANCE_VIOLATED', 'CODE_NAMES', 'GoalError',
            'Tolerance', 'Tolerances', 'merge_tolerances', 'start_delay', 'command_order',
-           'goal_error']
+           'goal_error', 'MAX_START_WAIT']
 
 SUCCESSFUL = 0
 INVALID_GOAL = -1
@@ -38,6 +38,11 @@ INVALID_JOINTS = -2
 OLD_HEADER_TIMESTAMP = -3
 PATH_TOLERANCE_VIOLATED = -4
 GOAL_TOLERANCE_VIOLATED = -5
+#: Longest wait [s] for a trajectory's first point that a header.stamp (or start_delay) may
+#: ask for. A cell that schedules a motion does so seconds ahead, not minutes; a stamp an
+#: hour ahead (a clock mix-up, sim time against wall time) would hold the node busy for
+#: that hour. Refused with INVALID_GOAL beyond it, naming it.
+MAX_START_WAIT = 60.0
 #: error_code -> its constant's name in FollowJointTrajectory.Result.
 CODE_NAMES = {SUCCESSFUL: 'SUCCESSFUL', INVALID_GOAL: 'INVALID_GOAL',
               INVALID_JOINTS: 'INVALID_JOINTS', OLD_HEADER_TIMESTAMP: 'OLD_HEADER_TIMESTAMP',
@@ -191,7 +196,9 @@ def start_delay(stamp_ns: int, now_ns: int, duration: float, minimum: float) -> 
     Raises
     ------
     GoalError
-        OLD_HEADER_TIMESTAMP if the trajectory would have ended before now.
+        OLD_HEADER_TIMESTAMP if the trajectory would have ended before now;
+        INVALID_GOAL if its first point is due more than :data:`MAX_START_WAIT`
+        from now.
 
     Examples
     --------
@@ -208,7 +215,13 @@ def start_delay(stamp_ns: int, now_ns: int, duration: float, minimum: float) -> 
             f'header.stamp {stamp_ns * 1e-9:.6f} s plus the trajectory\'s {duration:.3f} s '
             f'ends {(now_ns - end_ns) * 1e-9:.3f} s before now ({now_ns * 1e-9:.6f} s); '
             f'send stamp 0 to start now'))
-    return max(float(minimum), (stamp_ns - now_ns) * 1e-9)
+    wait = max(float(minimum), (stamp_ns - now_ns) * 1e-9)
+    if wait > MAX_START_WAIT:
+        raise GoalError(INVALID_GOAL, (
+            f'header.stamp {stamp_ns * 1e-9:.6f} s is {wait:.3f} s after now '
+            f'({now_ns * 1e-9:.6f} s), beyond the longest start wait of {MAX_START_WAIT:g} s; '
+            f'send stamp 0 to start now, or a stamp closer to now (another clock?)'))
+    return wait
 
 
 def command_order(command_joints: Sequence[str], names: Sequence[str]) -> NDArray[np.intp]:

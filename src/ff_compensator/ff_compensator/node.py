@@ -100,6 +100,7 @@ from .feedback import FeedbackError, JointFeedback, path_violation
 from .goal import (CODE_NAMES, GOAL_TOLERANCE_VIOLATED, INVALID_GOAL,
                    PATH_TOLERANCE_VIOLATED, SUCCESSFUL, GoalError, command_order,
                    goal_error, merge_tolerances, start_delay)
+from .model_watch import ModelWatch, window_samples
 from .prepare import Prepared, format_summary, prepare, summary_rows
 from .stopping import StopPlan, plan_stop, stop_profile
 
@@ -189,6 +190,8 @@ _PARAMS: dict[str, tuple[str, bool]] = {
     'goal_tolerance': (('largest |r_end - y| at the end for success [rad], one or per '
                         'joint; 0 = off'), False),
     'goal_time': ('time after the end to meet goal_tolerance [s]; 0 = no limit', False),
+    'model_tolerance': (('largest |y - y_predicted| while streaming [rad]; 0 = derived from '
+                         'the model (ff_compensator.model_watch)'), False),
 }
 _DEFAULTS = CompensatorConfig()
 
@@ -460,7 +463,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             self._reject(str(exc), request)
             return None
         # The run keeps the request without its builder: that holds the message bytes.
-        run = Run(replace(request, build=_spent), prep, tolerances, delay, order)
+        run = Run(replace(request, build=_spent), prep, tolerances, delay, order,
+                  model=_model_watch(prep, names, start))
         with self._lock:
             self.prepared, self._run = prep, run
             self._selection_status = _selection_status(prep)
@@ -729,7 +733,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                 command.data = [row[k] for k in order] if order is not None else row
                 controller.publish(command)
             if n % WATCH_EVERY == 0 and self.stop_plan is None:
-                self._watch(n, prep, names, tolerance)
+                self._watch(n, prep, names, tolerance, run.model)
             if goal is not None and n % FEEDBACK_EVERY == 0:
                 self._goal_feedback(run, n, names)
 
@@ -744,9 +748,11 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         return tail
 
     def _watch(self, n: int, prep: Prepared, names: list[str],
-               tolerance: NDArray[np.float64]) -> None:
+               tolerance: NDArray[np.float64], model: ModelWatch | None = None) -> None:
         """The watchdog, on the stream thread after sample n: feedback, path error,
-        subscribers. A cause found here stops the stream from sample n + 1 on."""
+        the model's predicted response (not in the grace after a stall of our own, when
+        a wall-clock drive may have jumped), subscribers. A cause found here stops the
+        stream from sample n + 1 on."""
         self._read_feedback()
         now = time.monotonic()
         if self.feedback.unknown(names) or (self.feedback.age(names, now) > self.feedback.timeout
@@ -759,8 +765,12 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         y = self.feedback.last(names)
         violation = path_violation(prep.reference[min(n, prep.reference.shape[0] - 1)], y,
                                    names, tolerance)
+        residual = (model.check(n, y) if model is not None
+                    and now >= self._feedback_grace_until else None)
         if violation is not None:
             self._pending_abort = str(violation)
+        elif residual is not None:
+            self._pending_abort = str(residual)
         elif self.robot_pub.get_subscription_count() == 0:
             self._pending_abort = f'{self.robot_pub.topic_name} lost every subscriber'
 
@@ -1102,6 +1112,18 @@ def _selection_status(prep: Prepared) -> tuple[bytes, str, list[tuple[str, str]]
         return DiagnosticStatus.OK, text, summary_rows(prep)
     return (DiagnosticStatus.WARN, text + ' (exact check: saturation expected)',
             summary_rows(prep))
+
+
+def _model_watch(prep: Prepared, names: tuple[str, ...],
+                 start: NDArray[np.float64]) -> ModelWatch:
+    """The predicted response of ``prep``'s stream from the robot's ``start``, compared
+    over a window of feedback_timeout (the feedback may lag the commands that long)."""
+    cfg = prep.config
+    kv, kp = cfg.gains(len(names))
+    return ModelWatch(prep.commands, prep.reference, names, kp=tuple(kp.tolist()),
+                      kv=tuple(kv.tolist()), period=cfg.period, w_max=cfg.w_max,
+                      start=start, window=window_samples(cfg.feedback_timeout, cfg.period),
+                      tolerance=cfg.model_tolerance or None, resolution=cfg.resolution)
 
 
 def _spent(cfg: CompensatorConfig) -> Any:

@@ -1,0 +1,120 @@
+"""The model watchdog (ff_compensator.model_watch): the robot against the response the
+closed loop predicts from the commands sent.
+
+The plants here are written independently of the module (tests/core/reference_models.py:
+the per-sample servo loop of the paper's model, with scipy's expm), and the stream is the
+reference scenario compensated at the paper's mu_m:
+
+* a plant whose gains are 20 % off the model's (Kv +20 %, Kp -20 %), with a 17-bit
+  encoder and any feedback lag up to the window, never trips it;
+* a robot that never moves (a drive that refuses every command) trips it before its
+  prediction has moved 2 tolerances away, and before the path tolerance (0.5 rad) would;
+* commands sent in the wrong joint order trip it within 100 ms and 50 mrad of motion.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from core.reference_models import simulate_plain
+from ff_compensator.compensator import compensate
+from ff_compensator.model_watch import (MODEL_TOLERANCE_FLOOR, ModelWatch, default_tolerance,
+                                        window_samples)
+from ff_compensator.pole_selection import select_pole_for_trajectory
+
+KV, KP, T, W_M = 150.0, 37.5, 0.002, 0.7
+NAMES = ('joint1', 'joint2', 'joint3')
+#: The window of the default feedback_timeout (0.1 s).
+WINDOW = window_samples(0.1, T)
+BITS17 = 2 * np.pi / 2**17
+
+
+@pytest.fixture(scope='module')
+def stream():
+    from trajectory_planner.planning import plan
+    from trajectory_planner.scenario import default_scenario_path, load_scenario
+
+    r = plan(load_scenario(default_scenario_path())).taught.positions
+    r = np.vstack([r, np.repeat(r[-1:], 200, axis=0)])          # and a rest at r_end
+    mu = select_pole_for_trajectory(r, W_M, KV, T).mu
+    return r, compensate(r, mu, KV, KP, T)
+
+
+def _watch(r, u, **kwargs):
+    return ModelWatch(u, r, NAMES, kp=KP, kv=KV, period=T, w_max=W_M, window=WINDOW, **kwargs)
+
+
+def _first_trip(watch, y_of):
+    """First sample n whose reading y_of(n) trips the watch, or None."""
+    for n in range(watch.predicted.shape[0]):
+        if watch.check(n, y_of(n)) is not None:
+            return n
+    return None
+
+
+def test_the_window_covers_the_feedback_timeout():
+    assert window_samples(0.1, 0.002) == 51 and window_samples(0.0, 0.002) == 1
+    with pytest.raises(ValueError, match='latency must be a finite number >= 0 s'):
+        window_samples(-1.0, T)
+
+
+def test_default_tolerance_is_the_floor_plus_half_the_error_plus_two_resolutions():
+    r = np.array([[0.0, 0.0], [1.0, 2.0]])
+    y = np.array([[0.0, 0.0], [0.9, 2.0]])
+    np.testing.assert_allclose(default_tolerance(r, y, resolution=1e-3),
+                               [MODEL_TOLERANCE_FLOOR + 0.05 + 2e-3,
+                                MODEL_TOLERANCE_FLOOR + 2e-3], rtol=1e-15)
+
+
+@pytest.mark.parametrize('lag', [0, 1, 10, WINDOW - 1])
+def test_a_plant_20_percent_off_with_a_17_bit_encoder_never_trips_it(stream, lag):
+    r, u = stream
+    y, _, _, _ = simulate_plain(u, KP * 0.8, KV * 1.2, T, W_M)
+    y = np.round(y / BITS17) * BITS17                  # what a 17-bit encoder reports
+    watch = _watch(r, u, resolution=BITS17)
+    assert _first_trip(watch, lambda n: y[max(0, n - lag)]) is None
+
+
+def test_the_model_itself_is_the_prediction(stream):
+    """The prediction is the paper's loop (an independent per-sample simulation)."""
+    r, u = stream
+    y, _, _, _ = simulate_plain(u, KP, KV, T, W_M)
+    np.testing.assert_allclose(_watch(r, u).predicted, y, rtol=0, atol=1e-12)
+
+
+def test_a_robot_that_never_moves_trips_it_early(stream):
+    r, u = stream
+    watch = _watch(r, u)
+    held = u[0]
+    n = _first_trip(watch, lambda n: held)
+    assert n is not None
+    moved = np.max(np.abs(watch.predicted[n] - held))
+    # Caught once the prediction over the whole window is beyond the tolerance: about
+    # the tolerance plus the window's motion, far inside the path tolerance.
+    assert moved < 2 * np.max(watch.tolerance) + 0.05, (n, moved)
+    found = watch.check(n, held)
+    assert found is not None and found.joint in NAMES and found.residual > found.tolerance
+    assert 'does not follow its commands' in str(found)
+
+
+def test_commands_in_the_wrong_joint_order_trip_it_within_100_ms_and_50_mrad(stream):
+    """The controller takes the columns in another order (joint1 and joint3 swapped):
+    its first command is a step, and the drive moves at up to w_max towards it."""
+    r, u = stream
+    swapped = u[:, [2, 1, 0]]                       # what each joint is told to do
+    y, _, _, _ = simulate_plain(swapped, KP, KV, T, W_M, initial=u[0])   # rests on u[0]
+    watch = _watch(r, u)
+    n = _first_trip(watch, lambda n: y[n])
+    assert n is not None
+    moved = np.max(np.abs(y[n] - y[0]))
+    assert n * T <= 0.1 and moved <= 0.05, (n, moved)
+
+
+def test_an_explicit_tolerance_is_used_per_joint(stream):
+    r, u = stream
+    watch = _watch(r, u, tolerance=[0.1, 0.2, 0.3])
+    np.testing.assert_array_equal(watch.tolerance, [0.1, 0.2, 0.3])
+    assert watch.check(0, u[0] + [0.05, 0.15, 0.25]) is None
+    found = watch.check(0, u[0] + [0.05, 0.25, 0.25])
+    assert found is not None and found.joint == 'joint2'
