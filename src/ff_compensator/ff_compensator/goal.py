@@ -216,7 +216,7 @@ def start_delay(stamp_ns: int, now_ns: int, duration: float, minimum: float) -> 
             f'ends {(now_ns - end_ns) * 1e-9:.3f} s before now ({now_ns * 1e-9:.6f} s); '
             f'send stamp 0 to start now'))
     wait = max(float(minimum), (stamp_ns - now_ns) * 1e-9)
-    if wait > MAX_START_WAIT:
+    if stamp_ns - now_ns > round(MAX_START_WAIT * 1e9):     # in ns: no rounding at the bound
         raise GoalError(INVALID_GOAL, (
             f'header.stamp {stamp_ns * 1e-9:.6f} s is {wait:.3f} s after now '
             f'({now_ns * 1e-9:.6f} s), beyond the longest start wait of {MAX_START_WAIT:g} s; '
