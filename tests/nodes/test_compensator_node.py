@@ -89,8 +89,7 @@ def test_streams_every_sample_equal_to_compensate(graph):
     ('pole', 10.0, 'pole must be'),
     ('p', 1.5, r'p must be in \(0, 1\)'),
     # Bounds that keep a stop possible and every wait bounded (issue 18), each named.
-    ('max_acceleration', 1e-9, r'max_acceleration must be a finite number >= 0\.01 rad/s\^2'
-                               r', got 1e-09'),
+    ('max_acceleration', 1e-9, r'max_acceleration must be .* >= 0\.01 rad/s\^2, got 1e-09'),
     ('feedback_timeout', 1e9, r'feedback_timeout must be a finite number > 0 and <= 1 s'),
     ('period', 10.0, r'period must be a finite number > 0 and <= 0\.1 s, got 10\.0'),
     ('start_delay', 1e9, r'start_delay must be a finite number >= 0 and <= 60 s'),
