@@ -79,3 +79,24 @@ def test_the_right_joint_order_streams_everything_without_a_residual(launch, pro
     assert final.values['state'] == 'complete', final.values
     assert not [s for s in probe.statuses if s.name == STREAM and s.level == ERROR]
     wait_for(lambda: probe.latest('/servo_sim: drive') is not None, what='the drive status')
+
+
+def test_a_stream_the_robot_refuses_is_aborted_not_completed(launch, probe):
+    """A 2-joint trajectory for a 3-joint robot: the drive refuses every command (one
+    joint missing) and holds. The stream used to end 'complete' with the robot never
+    moved; now the model residual ends it with a controlled stop and an ERROR."""
+    from faults.cell import start_cell
+
+    r = ramp_trajectory(2000)                                  # joint1, joint2
+    start_cell(launch, probe, [*r[0], 0.0], names=('joint1', 'joint2', 'joint3'))
+    t0 = time.monotonic()
+    probe.taught.publish(trajectory_msg(r))
+    final = probe.wait_status(STREAM, lambda s: s.values.get('state') in ('complete',
+                                                                          'stopped'),
+                              60, 'the stream ended', since=t0)
+    assert final.values['state'] == 'stopped', final.values
+    assert 'model residual' in final.values['stop reason'], final.values
+    drive = probe.wait_status('/servo_sim: drive',
+                              lambda s: int(s.values.get('rejected commands', 0)) > 0, 30,
+                              'the drive counting the refused commands', since=t0)
+    assert int(drive.values['rejected commands']) > 0
