@@ -127,6 +127,29 @@ def test_a_path_violation_at_the_controller_aborts_the_goal(graph):
     assert comp.stop_plan is not None
 
 
+def test_a_controller_that_dies_mid_goal_ends_the_goal_aborted(graph):
+    """The controller (and with it the robot's joint_states) goes away mid-goal: the
+    compensator's watchdog finds the feedback stale, asks for a stop, and since no
+    controller answers it ends the goal ABORTED naming the loss, instead of waiting
+    forever (issue 18, item 7)."""
+    servo, comp, client, states = _cell(graph)
+    sent = client.send_goal_async(sparse_goal())
+    wait_for(sent.done, what='the goal response')
+    handle = sent.result()
+    assert handle.accepted
+    wait_for(lambda: comp._forwarded is not None and comp._forwarded.progress > 100,
+             what='the controller under way')
+    graph.nodes.remove(servo)
+    graph.executor.remove_node(servo)
+    servo.destroy_node()                               # killed: no result, no feedback
+    result = handle.get_result_async()
+    wait_for(result.done, timeout=60, what='the goal result')
+    got = result.result()
+    assert got.status == GoalStatus.STATUS_ABORTED, got.result.error_string
+    assert 'feedback lost' in got.result.error_string
+    assert 'the controller did not answer' in got.result.error_string
+
+
 def test_no_controller_is_an_error_not_a_hang(graph):
     comp = graph.add(CompensatorNode(context=graph.context, parameter_overrides=[
         Parameter('output', value='trajectory'),

@@ -78,6 +78,7 @@ class Forwarded:
     stop_reason: str = ''
     stop_refused: bool = False      # the controller refused the stop goal: canceled instead
     finished: bool = False
+    lost_at: float = 0.0            # when the watchdog found the robot lost [s, monotonic]
 
     def sample_now(self, now_ns: int) -> int:
         """The sample the controller is at ``now_ns`` [ns, system clock], from its last

@@ -130,6 +130,9 @@ FEEDBACK_POLL = 0.02
 
 #: The watchdog looks at the feedback every this many samples (20 ms at 2 ms).
 WATCH_EVERY = 10
+#: How long [s] beyond its stop's duration ``output: trajectory`` waits for a controller
+#: that lost its robot to answer the stop, before the goal ends without it.
+FORWARD_STOP_PATIENCE = 2.0
 #: The controlled stop is checked against this many of the last commands sent
 #: (the servo loop forgets its past within eta ~ 0.12 s; 2 s is ample).
 STOP_HISTORY = 1000
@@ -364,6 +367,38 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self._last_poll = now
         self._read_feedback()
         self._watch_peer()
+        self._watch_forwarded(now)
+
+    def _watch_forwarded(self, now: float) -> None:
+        """The watchdog of ``output: trajectory``: the robot's joint_states while the
+        controller executes. Stale beyond ``feedback_timeout`` (the controller, its
+        joint_state_broadcaster or the link died): the controller is asked for a
+        controlled stop, and if it has not answered within the stop's own duration and
+        FORWARD_STOP_PATIENCE more, the goal ends ABORTED naming the loss: it never
+        waits on a controller that may be gone."""
+        fwd = self._forwarded
+        if fwd is None or fwd.finished or fwd.handle is None:
+            return
+        if fwd.lost_at:
+            plan = self.stop_plan
+            patience = (plan.duration if plan is not None else 0.0) + FORWARD_STOP_PATIENCE
+            if now - fwd.lost_at > patience:
+                fwd.stop_reason = (fwd.stop_reason or 'aborted') + (
+                    f'; the controller did not answer within {patience:.1f} s')
+                self._on_controller_result(fwd, 0, PATH_TOLERANCE_VIOLATED, '')
+            return
+        names = list(fwd.names)
+        if now < self._peer_grace_until or self.feedback.age(names, now) <= self.feedback.timeout:
+            return
+        try:
+            self.feedback.positions(names, now)
+        except FeedbackError as exc:
+            cause = f'feedback lost: {exc}'
+            fwd.lost_at = now
+            self._abort_reason = cause
+            self.get_logger().error(f'trajectory aborted, stopping: {cause}')
+            self._forward_stop(fwd, f'aborted: {cause}')
+            self._publish_diagnostics()
 
     def _reject(self, what: str, request: Request | None = None, code: int = INVALID_GOAL, *,
                 source: str = 'taught_data', goal: GoalRun | None = None,
