@@ -190,3 +190,26 @@ def test_bad_taught_data_rejected_node_stays_up(graph):
     wait_for(lambda: comp.prepared is not None
              and len(got) == 400 + comp.prepared.settle_samples,
              what='the valid trajectory after the bad ones (with its settling tail)')
+
+
+def test_two_compensators_on_one_robot_refuse_to_stream(graph):
+    """One commander per robot (issue 18, item 5): with a second compensator publishing
+    on the same command stream, a trajectory is refused naming the other node; once it
+    is gone, the same node streams."""
+    comp, pub, got, diags = _setup(graph)
+    rival = graph.add(CompensatorNode('ff_compensator_b', context=graph.context,
+                                      parameter_overrides=[Parameter('autostart', value=True)]))
+    wait_for(lambda: comp.other_commanders() != '', what='the rival discovered')
+    expected = 'another publisher commands the robot on /modified_taught_data: /ff_compensator_b'
+    assert expected in comp.other_commanders()
+    r = ramp_trajectory(400)
+    pub.publish(trajectory_msg(r))
+    wait_for(lambda: comp.prepared is not None and not comp.busy(), what='prepared, refused')
+    assert comp.streamer is None and not got
+    graph.nodes.remove(rival)
+    graph.executor.remove_node(rival)
+    rival.destroy_node()
+    wait_for(lambda: comp.other_commanders() == '', what='the rival gone')
+    pub.publish(trajectory_msg(r))
+    wait_for(lambda: comp.last_stats is not None and comp.last_stats.complete, timeout=20,
+             what='the stream once alone')

@@ -133,6 +133,8 @@ WATCH_EVERY = 10
 #: How long [s] beyond its stop's duration ``output: trajectory`` waits for a controller
 #: that lost its robot to answer the stop, before the goal ends without it.
 FORWARD_STOP_PATIENCE = 2.0
+#: How often [s] a running stream looks for another node commanding its robot.
+RIVAL_CHECK_PERIOD = 0.2
 #: The controlled stop is checked against this many of the last commands sent
 #: (the servo loop forgets its past within eta ~ 0.12 s; 2 s is ample).
 STOP_HISTORY = 1000
@@ -233,6 +235,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self._abort_reason = ''
         self._pending_abort = ''
         self._feedback_grace_until = 0.0
+        self._rival_checked = 0.0
         self._stream_prep: Prepared | None = None
         self._waiting_timer: Timer | None = None
         self._run: Run | None = None          # the prepared or running trajectory
@@ -688,6 +691,9 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                 return False, 'already streaming'
             if self._waiting_timer is not None:
                 return False, 'already waiting for subscribers'
+        rival = self.other_commanders()
+        if rival:
+            return False, rival
         need = self.cfg.wait_for_subscribers
         if need and self.robot_pub.get_subscription_count() < need:
             self.get_logger().info(f'waiting for {need} subscriber(s) on '
@@ -695,6 +701,23 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             self._waiting_timer = self.create_timer(0.05, self._check_subscribers)
             return True, f'waiting for {need} subscriber(s)'
         return self._launch(prep)
+
+    def other_commanders(self) -> str:
+        """'' or why this node must not command the robot: another node publishes on
+        its command stream or its command topic (two compensators on one domain would
+        both stream the same goal). Names the topic and the other publishers."""
+        me = (self.get_name(), self.get_namespace())
+        for pub in (self.command_pub, self.controller_pub):
+            if pub is None:
+                continue
+            others = sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                             for i in self.get_publishers_info_by_topic(pub.topic_name)
+                             if (i.node_name, i.node_namespace) != me})
+            if others:
+                return (f'another publisher commands the robot on {pub.topic_name}: '
+                        f'{", ".join(others)}; one commander per robot (stop the other, '
+                        f'or remap one of them)')
+        return ''
 
     def _check_subscribers(self) -> None:
         if self.robot_pub.get_subscription_count() >= self.cfg.wait_for_subscribers:
@@ -810,7 +833,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             self._pending_abort = f'{self.robot_pub.topic_name} lost every subscriber'
 
     def _watch_peer(self) -> None:
-        """The executor's half of the watchdog: feedback that stopped while commands went out.
+        """The executor's half of the watchdog: feedback that stopped while commands went
+        out, and another node commanding the same robot (:meth:`other_commanders`).
 
         A publish to a peer that died can block the stream thread for seconds (Fast DDS
         waits for its transport's health check), and with it the stream thread's own
@@ -824,6 +848,16 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         streamer, prep = self.streamer, self._stream_prep
         if (streamer is None or not streamer.running or prep is None or self.stop_plan
                 is not None or self._pending_abort or self._abort_reason):
+            return
+        now = time.monotonic()
+        rival = ''
+        if now - self._rival_checked >= RIVAL_CHECK_PERIOD:       # a graph query: 5 Hz
+            self._rival_checked = now
+            rival = self.other_commanders()
+        if rival:
+            self._pending_abort = self._abort_reason = rival
+            self.get_logger().error(f'stream aborted, stopping: {rival}')
+            self._publish_diagnostics()
             return
         names = list(prep.taught.joint_names)
         now = time.monotonic()
