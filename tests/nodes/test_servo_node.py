@@ -116,3 +116,48 @@ def test_wall_clock_mode_runs_its_own_clock_and_holds(graph):
     parked = servo.drive.state.position.tolist()
     assert list(states[-1].position) == list(states[-2].position) == parked
     assert states[-1].position[0] == pytest.approx(0.01, abs=2e-3)
+
+
+def test_commands_from_two_publishers_raise_an_error_and_hold_until_reset(graph):
+    """One commander per robot (issue 18, item 5): a second node publishing commands is
+    an ERROR naming both; the drive holds its last command, whatever either sends, until
+    ~/reset, after which the one remaining commander drives it again."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from std_srvs.srv import Trigger
+
+    servo = graph.add(ServoSimNode(context=graph.context, parameter_overrides=[
+        Parameter('joint_names', value=['a']), Parameter('initial_positions', value=[0.0])]))
+    first, second = graph.node('commander_a'), graph.node('commander_b')
+    diags: list[DiagnosticStatus] = []
+    first.create_subscription(DiagnosticArray, '/diagnostics',
+                              lambda m: diags.extend(m.status), 50)
+    pub_a = first.create_publisher(JointState, 'modified_taught_data', QOS)
+    pub_b = second.create_publisher(JointState, 'modified_taught_data', QOS)
+    wait_for(lambda: servo.command_sub.get_publisher_count() >= 2, what='both commanders')
+
+    def error() -> list[DiagnosticStatus]:
+        return [d for d in diags if d.level == DiagnosticStatus.ERROR
+                and 'commands from 2 publishers' in d.message]
+
+    wait_for(lambda: error(), what='the two-commander ERROR')
+    assert '/commander_a' in error()[0].message and '/commander_b' in error()[0].message
+    rejected = servo.rejected
+    pub_a.publish(JointState(name=['a'], position=[0.01]))
+    wait_for(lambda: servo.rejected > rejected, what='the command rejected')
+    assert servo._command.tolist() == [0.0]                     # held
+    second.destroy_publisher(pub_b)
+    wait_for(lambda: servo.command_sub.get_publisher_count() == 1, what='one commander left')
+    # ~/reset takes a drive whose commands have stopped: its own status says so.
+    mark = len(diags)
+    wait_for(lambda: any(d.name.endswith('servo_sim: drive') and float(
+        {kv.key: kv.value for kv in d.values}.get('since last command [s]', '0') or 0) > 0.1
+        for d in diags[mark:]), what='the drive quiet for its command_timeout')
+    client = first.create_client(Trigger, '/servo_sim/reset')
+    assert client.wait_for_service(timeout_sec=10.0)
+    future = client.call_async(Trigger.Request())
+    wait_for(future.done, what='the reset')
+    assert future.result().success, future.result().message
+    commands = servo.commands
+    pub_a.publish(JointState(name=['a'], position=[0.01]))
+    wait_for(lambda: servo.commands > commands, what='the command after the reset')
+    assert servo._command.tolist() == [0.01]

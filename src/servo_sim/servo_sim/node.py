@@ -247,6 +247,8 @@ _FORWARD_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                           durability=DurabilityPolicy.SYSTEM_DEFAULT)
 #: Largest trajectory goal accepted [samples] (10 min at 2 ms).
 MAX_TRAJECTORY_SAMPLES = 300_000
+#: How often [s] the drive looks for a second node publishing on its command topic.
+RIVAL_CHECK_PERIOD = 0.2
 
 _Result = FollowJointTrajectory.Result
 #: Outcome kind -> (terminal state, result error_code), as a joint_trajectory_controller
@@ -348,6 +350,8 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
         source = self._create_source(qos)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_timer(1.0, self._publish_diagnostics)
+        if self.command_sub is not None:
+            self.create_timer(RIVAL_CHECK_PERIOD, self._check_commanders)
         self._drive_clock = self._start_clock(self.cfg.period)
         self.get_logger().info(
             f'ready ({source}, {drive_mode(cfg)}): joints {self.joint_names} at rest on '
@@ -402,6 +406,7 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
         self._parked = True                  # at rest, no model steps
         self._run: TrajectoryRun | None = None     # the trajectory goal the tick serves
         self.goals = {'succeeded': 0, 'aborted': 0, 'canceled': 0, 'rejected': 0}
+        self._rival = ''                     # two commanders: the ERROR, until ~/reset
 
     @property
     def activity(self) -> str:
@@ -537,10 +542,32 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
                 command = data
             self._receive(command, 0)
 
+    def _check_commanders(self) -> None:
+        """One commander per drive: commands from two nodes on the command topic (two
+        compensators, a replay beside a compensator) are conflicting orders. The drive
+        then raises an ERROR and holds its last command until ``~/reset``."""
+        topic = self.command_sub.topic_name
+        nodes = sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                        for i in self.get_publishers_info_by_topic(topic)})
+        if len(nodes) < 2:
+            return
+        with self._lock:
+            if self._rival:
+                return
+            self._rival = (f'commands from {len(nodes)} publishers on {topic} '
+                           f'({", ".join(nodes)}): one commander per robot; holding the last '
+                           f'command until ~/reset')
+        self.get_logger().error(self._rival)
+        self._publish_diagnostics()
+
     def _receive(self, command: NDArray[np.float64] | None, stamp_ns: int) -> None:
         """A command message arrived (None: rejected). Lockstep: answer it at once, holding
         the last command if it was rejected; on the drive clock: the newest valid command
-        waits for the next tick (a rejected one changes nothing)."""
+        waits for the next tick (a rejected one changes nothing). With two commanders
+        (:meth:`_check_commanders`) every command is rejected."""
+        if self._rival and command is not None:
+            self._reject(self._rival)
+            command = None
         self.commands += 1
         self._last_arrival_ns = time.monotonic_ns()
         self._streaming = True
@@ -841,7 +868,9 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
         saturated = sum(counts)
         level = DiagnosticStatus.WARN if saturated or rejected else DiagnosticStatus.OK
         message = f'{saturated} saturated joint-samples in {steps} steps'
-        if stopped:
+        if self._rival:
+            level, message = DiagnosticStatus.ERROR, f'{self._rival} ({message})'
+        elif stopped:
             level = DiagnosticStatus.ERROR
             message = (f'commands stopped mid-motion {age or 0.0:.3f} s ago; holding the last '
                        f'command ({message})')
