@@ -37,13 +37,14 @@
     goal_tolerance: [0.0]         # rad, largest |r - y| at the end, one value or one per joint; 0.0 = not checked
     goal_time: 0.0                # s, time after the trajectory's end to reach goal_tolerance (as a JTC's constraints.goal_time)
     # -- the cell contract: feedback, limits, stops
-    feedback_timeout: 0.1         # s, joint_states older than this is stale: nothing starts, a running stream stops
+    feedback_timeout: 0.1         # s, joint_states older than this is stale: nothing starts, a running stream stops (at most 1 s)
     feedback_wait: 5.0            # s, a trajectory waits this long for the first joint_states of a joint never heard
     start_tolerance: 0.01         # rad, largest |y - r[0]| on any joint for a trajectory to start
     approach: false               # -, prepend a smooth approach from the robot's position to r[0] instead of refusing
     max_velocity: 1.0             # rad/s, joint velocity limit of the approach
-    max_acceleration: 1.5         # rad/s^2, joint acceleration limit of the approach and of the controlled stop
+    max_acceleration: 1.5         # rad/s^2, joint acceleration limit of the approach and of the controlled stop (at least 0.01)
     path_tolerance: [0.5]         # rad, largest |r - y| while streaming, one value or one per joint; 0.0 = off for a joint
+    model_tolerance: 0.0          # rad, largest |y - y_predicted| while streaming (the model watchdog); 0.0 = derived from the model
     on_stall: shift               # -, after a stall beyond stall_budget: shift | catch_up | abort
     stall_budget: 0.02            # s, lateness that counts as a stall
     autostart: true               # -, configure and activate the lifecycle node at start-up; read-only
