@@ -123,8 +123,10 @@ class ModelWatch:
         Position and velocity gains of the model [1/s].
     period : float
         T [s].
-    w_max : float
-        Control-input limit of the model [rad/s].
+    w_max : float or None
+        Control-input limit of the model [rad/s]; None: the stream is known not to
+        reach it (the exact check), and the linear loop is simulated (much faster,
+        and the same response).
     start : array_like, shape (J,), optional
         The robot's position before the first command [rad] (default u[0]).
     window : int
@@ -137,7 +139,7 @@ class ModelWatch:
 
     def __init__(self, commands: npt.ArrayLike, reference: npt.ArrayLike,
                  names: tuple[str, ...] | list[str], *, kp: float | tuple[float, ...],
-                 kv: float | tuple[float, ...], period: float, w_max: float,
+                 kv: float | tuple[float, ...], period: float, w_max: float | None,
                  start: npt.ArrayLike | None = None, window: int,
                  tolerance: float | npt.ArrayLike | None = None,
                  resolution: float = 0.0) -> None:

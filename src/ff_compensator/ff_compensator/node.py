@@ -1189,8 +1189,12 @@ def _model_watch(prep: Prepared, names: tuple[str, ...],
     over a window of feedback_timeout (the feedback may lag the commands that long)."""
     cfg = prep.config
     kv, kp = cfg.gains(len(names))
+    # Within the limit (the exact check, from the same start), the saturated loop is the
+    # linear one: simulated by whole-array filters (0.14 s for 6 x 300 000 samples here)
+    # instead of sample by sample (7.9 s).
     return ModelWatch(prep.commands, prep.reference, names, kp=tuple(kp.tolist()),
-                      kv=tuple(kv.tolist()), period=cfg.period, w_max=cfg.w_max,
+                      kv=tuple(kv.tolist()), period=cfg.period,
+                      w_max=None if prep.within_limit else cfg.w_max,
                       start=start, window=window_samples(cfg.feedback_timeout, cfg.period),
                       tolerance=cfg.model_tolerance or None, resolution=cfg.resolution)
 
