@@ -102,12 +102,12 @@ def trajectory_msg(positions: np.ndarray, period: float = 0.002,
     return msg
 
 
-#: model_tolerance [rad] for a compensator whose robot is a :class:`FakeRobot` that rests
-#: where it is put (it does not follow the commands): beyond any motion of these tests, so
-#: the model watchdog, which stops a stream the robot does not follow, stays out of tests
-#: about something else. Its own tests (tests/core/test_model_watch.py, tests/faults/
+#: model_tolerance for a compensator whose robot is a :class:`FakeRobot` that rests where
+#: it is put or jumps to each command (not the model's loop): < 0 turns the model
+#: watchdog, which stops a stream the robot does not follow, off for tests about
+#: something else. Its own tests (tests/core/test_model_watch.py, tests/faults/
 #: test_model_watch.py) use robots that follow, or that fail to on purpose.
-STILL_ROBOT_MODEL_TOLERANCE = 10.0
+STILL_ROBOT_MODEL_TOLERANCE = -1.0
 
 
 class FakeRobot:

@@ -297,7 +297,7 @@ def _stream_through(node: Path, env: dict[str, str], log_path: Path, graph, r, t
         proc = subprocess.Popen(
             [str(node), '--ros-args', '-p', 'wait_for_subscribers:=1', '-p', 'start_delay:=0.1',
              '-p', 'feedback_timeout:=1.0',       # the probe's robot shares a loaded executor
-             '-p', 'model_tolerance:=10.0'],      # ... and rests on r[0]: not the model's loop
+             '-p', 'model_tolerance:=-1.0'],      # ... and rests on r[0]: no model watch
             env=env, cwd=log_path.parent, stdout=log, stderr=subprocess.STDOUT)
         try:
             def wait(predicate, what: str, timeout: float = 20.0) -> None:

@@ -118,3 +118,16 @@ def test_an_explicit_tolerance_is_used_per_joint(stream):
     assert watch.check(0, u[0] + [0.05, 0.15, 0.25]) is None
     found = watch.check(0, u[0] + [0.05, 0.25, 0.25])
     assert found is not None and found.joint == 'joint2'
+
+
+def test_a_start_offset_within_start_tolerance_is_allowed_for(stream):
+    """The robot may stand up to start_tolerance (0.01 rad) from where the prediction began
+    (prepared at one position, launched at another): allow_offset widens the tolerance by
+    that offset, which only decays through the loop."""
+    r, u = stream
+    offset = np.array([0.015, -0.015, 0.015])
+    y, _, _, _ = simulate_plain(u, KP, KV, T, W_M, initial=u[0] + offset)
+    watch = _watch(r, u)
+    assert watch.check(0, y[0]) is not None                   # the offset alone trips it
+    watch.allow_offset(offset)
+    assert _first_trip(watch, lambda n: y[n]) is None

@@ -94,7 +94,7 @@ def test_streams_every_sample_equal_to_compensate(graph):
     ('period', 10.0, r'period must be a finite number > 0 and <= 0\.1 s, got 10\.0'),
     ('start_delay', 1e9, r'start_delay must be a finite number >= 0 and <= 60 s'),
     ('feedback_wait', 3600.0, r'feedback_wait must be a finite number >= 0 and <= 60 s'),
-    ('model_tolerance', -1.0, r'model_tolerance must be a finite number >= 0 rad'),
+    ('model_tolerance', float('nan'), r'model_tolerance must be a finite number'),
 ])
 def test_invalid_parameters_rejected_with_reason(graph, name, value, reason):
     comp = graph.add(CompensatorNode(context=graph.context))
@@ -206,6 +206,7 @@ def test_two_compensators_on_one_robot_refuse_to_stream(graph):
     pub.publish(trajectory_msg(r))
     wait_for(lambda: comp.prepared is not None and not comp.busy(), what='prepared, refused')
     assert comp.streamer is None and not got
+    wait_for(lambda: not rival.busy(), what='the rival done with the same trajectory')
     graph.nodes.remove(rival)
     graph.executor.remove_node(rival)
     rival.destroy_node()

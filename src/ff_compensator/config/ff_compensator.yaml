@@ -44,7 +44,7 @@
     max_velocity: 1.0             # rad/s, joint velocity limit of the approach
     max_acceleration: 1.5         # rad/s^2, joint acceleration limit of the approach and of the controlled stop (at least 0.01)
     path_tolerance: [0.5]         # rad, largest |r - y| while streaming, one value or one per joint; 0.0 = off for a joint
-    model_tolerance: 0.0          # rad, largest |y - y_predicted| while streaming (the model watchdog); 0.0 = derived from the model
+    model_tolerance: 0.0          # rad, largest |y - y_predicted| while streaming (the model watchdog); 0.0 = derived from the model, < 0 = off
     on_stall: shift               # -, after a stall beyond stall_budget: shift | catch_up | abort
     stall_budget: 0.02            # s, lateness that counts as a stall
     autostart: true               # -, configure and activate the lifecycle node at start-up; read-only

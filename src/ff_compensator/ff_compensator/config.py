@@ -158,7 +158,8 @@ class CompensatorConfig:
         Largest distance [rad] between the robot's joint_states and the response
         the model predicts for the commands sent (:mod:`ff_compensator.model_watch`)
         before a running stream ends with a controlled stop; 0 (default) derives
-        it per joint from the model, the trajectory and ``resolution``.
+        it per joint from the model, the trajectory and ``resolution``; < 0 turns
+        the model watchdog off.
 
     Notes
     -----
@@ -390,8 +391,10 @@ def _cell_problems(cfg: CompensatorConfig) -> list[str | None]:
     out.append(_bounded('max_acceleration', cfg.max_acceleration, MIN_ACCELERATION, math.inf,
                         'rad/s^2'))
     out.append(_bounded('feedback_wait', cfg.feedback_wait, 0.0, MAX_FEEDBACK_WAIT, 's'))
-    out.append(_bounded('model_tolerance', cfg.model_tolerance, 0.0, math.inf,
-                        'rad (0 = derived from the model)'))
+    mt = cfg.model_tolerance
+    if not (isinstance(mt, (int, float)) and not isinstance(mt, bool) and math.isfinite(mt)):
+        out.append(f'model_tolerance must be a finite number [rad] (0 = derived from the '
+                   f'model, < 0 = off), got {mt!r}')
     if not (isinstance(cfg.start_tolerance, (int, float)) and math.isfinite(cfg.start_tolerance)
             and cfg.start_tolerance >= 0):
         out.append(f'start_tolerance must be a finite number >= 0 rad, '

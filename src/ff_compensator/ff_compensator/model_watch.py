@@ -157,10 +157,19 @@ class ModelWatch:
             raise ValueError(message)
         self.window = int(window)
 
+    def allow_offset(self, offset: npt.ArrayLike) -> None:
+        """Widen the tolerance by a per-joint ``offset`` [rad]: where the robot stands at
+        the launch differs from the start the prediction was made from (within
+        start_tolerance). The difference only decays through the loop, so it bounds the
+        extra residual it can cause."""
+        self.tolerance = self.tolerance + np.abs(np.asarray(offset, dtype=float))
+
     def residual(self, n: int, y: npt.ArrayLike) -> NDArray[np.float64]:
         """Per-joint |y - y_hat[k]| at the k of the window [n - window, n] closest to y
         (in units of each joint's tolerance: the k minimizing the largest ratio) [rad]."""
-        last = min(int(n), self.predicted.shape[0] - 1)
+        # y_hat[k] is y(kT) before command k acts: once command n is out, a lockstep drive
+        # may already show y_hat[n + 1].
+        last = min(int(n) + 1, self.predicted.shape[0] - 1)
         first = max(0, last - self.window + 1)
         diff = np.abs(self.predicted[first:last + 1] - np.asarray(y, dtype=float))
         k = int(np.argmin(np.max(diff / self.tolerance, axis=1)))

@@ -135,6 +135,9 @@ WATCH_EVERY = 10
 FORWARD_STOP_PATIENCE = 2.0
 #: How often [s] a running stream looks for another node commanding its robot.
 RIVAL_CHECK_PERIOD = 0.2
+#: A gap [s] between two joint_states beyond which the drive counts as paused (10 periods
+#: of 2 ms): the model check then waits feedback_timeout (:meth:`_on_joint_state`).
+MODEL_GAP = 0.02
 #: The controlled stop is checked against this many of the last commands sent
 #: (the servo loop forgets its past within eta ~ 0.12 s; 2 s is ample).
 STOP_HISTORY = 1000
@@ -196,7 +199,7 @@ _PARAMS: dict[str, tuple[str, bool]] = {
                         'joint; 0 = off'), False),
     'goal_time': ('time after the end to meet goal_tolerance [s]; 0 = no limit', False),
     'model_tolerance': (('largest |y - y_predicted| while streaming [rad]; 0 = derived from '
-                         'the model (ff_compensator.model_watch)'), False),
+                         'the model (ff_compensator.model_watch), < 0 = off'), False),
 }
 _DEFAULTS = CompensatorConfig()
 
@@ -236,6 +239,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self._pending_abort = ''
         self._feedback_grace_until = 0.0
         self._rival_checked = 0.0
+        self._state_received = -1e18          # receive time of the last joint_states [s]
+        self._model_grace_until = 0.0
         self._stream_prep: Prepared | None = None
         self._waiting_timer: Timer | None = None
         self._run: Run | None = None          # the prepared or running trajectory
@@ -356,6 +361,12 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self.joint_states.drain(self._on_joint_state)
 
     def _on_joint_state(self, msg: JointState, received: float) -> None:
+        if received - self._state_received > MODEL_GAP:
+            # The drive (or its broadcaster) paused: a wall-clock drive then jumps to the
+            # newest command, off the predicted response for a while. The model check
+            # waits feedback_timeout, as the staleness check does after our own stall.
+            self._model_grace_until = received + self.feedback.timeout
+        self._state_received = received
         problem = self.feedback.update(msg.name, msg.position, received)
         if problem:
             self.get_logger().warn(f'{problem}; ignored', throttle_duration_sec=1.0)
@@ -491,6 +502,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             self._await_feedback(names, cfg.feedback_wait)
             start = self.feedback.positions(names, time.monotonic())
             prep = prepare(taught, cfg, start=start)
+            model = _model_watch(prep, names, start)
             duration = (prep.commands.shape[0] - 1) * cfg.period
             delay = start_delay(request.stamp_ns, self.get_clock().now().nanoseconds,
                                 duration, cfg.start_delay)
@@ -501,8 +513,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             self._reject(str(exc), request)
             return None
         # The run keeps the request without its builder: that holds the message bytes.
-        run = Run(replace(request, build=_spent), prep, tolerances, delay, order,
-                  model=_model_watch(prep, names, start))
+        run = Run(replace(request, build=_spent), prep, tolerances, delay, order, model=model)
         with self._lock:
             self.prepared, self._run = prep, run
             self._selection_status = _selection_status(prep)
@@ -691,9 +702,6 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                 return False, 'already streaming'
             if self._waiting_timer is not None:
                 return False, 'already waiting for subscribers'
-        rival = self.other_commanders()
-        if rival:
-            return False, rival
         need = self.cfg.wait_for_subscribers
         if need and self.robot_pub.get_subscription_count() < need:
             self.get_logger().info(f'waiting for {need} subscriber(s) on '
@@ -706,17 +714,22 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         """'' or why this node must not command the robot: another node publishes on
         its command stream or its command topic (two compensators on one domain would
         both stream the same goal). Names the topic and the other publishers."""
-        me = (self.get_name(), self.get_namespace())
+        if self.downstream is not None:          # output: trajectory commands no topic
+            return ''
+        me = f'{self.get_namespace().rstrip("/")}/{self.get_name()}'
         for pub in (self.command_pub, self.controller_pub):
             if pub is None:
                 continue
-            others = sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}'
-                             for i in self.get_publishers_info_by_topic(pub.topic_name)
-                             if (i.node_name, i.node_namespace) != me})
-            if others:
+            # Endpoints, not names: a second node of the same name (the same launch started
+            # twice) is a second publisher too.
+            infos = self.get_publishers_info_by_topic(pub.topic_name)
+            if len(infos) > 1:
+                names = [f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos]
+                if me in names:
+                    names.remove(me)
                 return (f'another publisher commands the robot on {pub.topic_name}: '
-                        f'{", ".join(others)}; one commander per robot (stop the other, '
-                        f'or remap one of them)')
+                        f'{", ".join(sorted(names))}; one commander per robot (stop the '
+                        f'other, or remap one of them)')
         return ''
 
     def _check_subscribers(self) -> None:
@@ -752,6 +765,11 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         run = self._run
         if run is None or run.prep is not prep:     # prepared before this node kept runs
             return False, 'no valid trajectory prepared'
+        rival = self.other_commanders()
+        if rival:
+            return False, rival
+        if run.model is not None and prep.start is not None:
+            run.model.allow_offset(y - prep.start)   # the robot may have moved since
         if self.downstream is not None:
             return self._forward(run)
         with self._lock:
@@ -824,7 +842,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         violation = path_violation(prep.reference[min(n, prep.reference.shape[0] - 1)], y,
                                    names, tolerance)
         residual = (model.check(n, y) if model is not None
-                    and now >= self._feedback_grace_until else None)
+                    and now >= max(self._feedback_grace_until, self._model_grace_until)
+                    else None)
         if violation is not None:
             self._pending_abort = str(violation)
         elif residual is not None:
@@ -1184,10 +1203,13 @@ def _selection_status(prep: Prepared) -> tuple[bytes, str, list[tuple[str, str]]
 
 
 def _model_watch(prep: Prepared, names: tuple[str, ...],
-                 start: NDArray[np.float64]) -> ModelWatch:
+                 start: NDArray[np.float64]) -> ModelWatch | None:
     """The predicted response of ``prep``'s stream from the robot's ``start``, compared
-    over a window of feedback_timeout (the feedback may lag the commands that long)."""
+    over a window of feedback_timeout (the feedback may lag the commands that long);
+    None when ``model_tolerance`` < 0 (the model watchdog off)."""
     cfg = prep.config
+    if cfg.model_tolerance < 0:
+        return None
     kv, kp = cfg.gains(len(names))
     # Within the limit (the exact check, from the same start), the saturated loop is the
     # linear one: simulated by whole-array filters (0.14 s for 6 x 300 000 samples here)

@@ -547,8 +547,9 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
         compensators, a replay beside a compensator) are conflicting orders. The drive
         then raises an ERROR and holds its last command until ``~/reset``."""
         topic = self.command_sub.topic_name
-        nodes = sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}'
-                        for i in self.get_publishers_info_by_topic(topic)})
+        # Endpoints, not names: two nodes of one name (a launch started twice) are two.
+        nodes = sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                       for i in self.get_publishers_info_by_topic(topic))
         if len(nodes) < 2:
             return
         with self._lock:
