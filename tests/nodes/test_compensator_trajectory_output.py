@@ -66,22 +66,29 @@ def _run(client, goal, feedback=None, cancel_when=None):
 
 
 def _assert_executed(y: np.ndarray, states: list[JointState], cols: list[int]) -> None:
-    """The states published while the controller ran equal ``y`` sample for sample.
+    """The states published while the controller ran are ``y``, sample for sample, in order.
 
-    Each state is stamped with its drive tick's due time (T apart), so a state
-    lost on this loaded machine leaves a gap instead of shifting the rest: the
-    first state off the rest position is sample j* of ``y`` (its first sample
-    off rest), which fixes the tick of sample 0.
+    Matched by value, not by stamp: the drive's tick is re-timed after a stall of this
+    (busy) process (on_stall: shift), which moves the stamps but skips no sample. From
+    the first state off the rest position on, each state equals the next sample of ``y``
+    (or repeats the one before: the drive holds at the end), and at least 95 % of the
+    moving samples are seen (a state can be lost on a loaded machine, never invented).
     """
     stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in states])
-    positions = np.array([m.position for m in states])[:, cols]
+    positions = np.array([m.position for m in states])[np.argsort(stamps, kind='stable')][:, cols]
     rest = y[0]
     first = int(np.flatnonzero(np.any(positions != rest, axis=1))[0])
     j_star = int(np.flatnonzero(np.any(y != rest, axis=1))[0])
-    k = (stamps - stamps[first]) // 2_000_000 + j_star          # each state's sample index
-    inside = (k >= 0) & (k < y.shape[0])
-    assert inside.sum() >= 0.95 * y.shape[0], 'too few states received'
-    np.testing.assert_array_equal(positions[inside], y[k[inside]])
+    # Up to the state of the last sample: the drive parks after it (its broadcasts at rest).
+    end = first + int(np.flatnonzero(np.all(positions[first:] == y[-1], axis=1))[0])
+    j, seen = j_star, set()
+    for n, p in enumerate(positions[first:end + 1]):
+        while j < y.shape[0] and not np.array_equal(y[j], p):
+            j += 1
+        assert j < y.shape[0], f'state {first + n} is no later sample of the simulation: {p}'
+        seen.add(j)
+    assert len(seen) >= 0.95 * (y.shape[0] - j_star), \
+        f'too few states received: {len(seen)} of {y.shape[0] - j_star}'
 
 
 def test_the_controller_executes_the_modified_trajectory(graph):
@@ -91,6 +98,10 @@ def test_the_controller_executes_the_modified_trajectory(graph):
     assert got.status == GoalStatus.STATUS_SUCCEEDED, got.result.error_string
     u = comp.prepared.commands                           # in the goal's order
     y, _, _ = simulate(u, 37.5, 150.0, 0.002, 0.7)       # the servo's and the node's defaults
+    # The result can overtake the last joint_states on this process's busy executor: wait
+    # for the state of the last sample itself before reading them.
+    wait_for(lambda: any(np.array_equal(np.asarray(m.position)[[1, 0]], y[-1])
+                         for m in list(states)[-200:]), what='the last sample\'s state')
     _assert_executed(y, states, [1, 0])                  # states in the goal's order
     # The relayed feedback: the reference r as desired, error = r - actual.
     fb = feedback[-1].feedback

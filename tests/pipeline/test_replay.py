@@ -278,15 +278,24 @@ def test_recorded_taught_data_drives_a_fresh_compensator_and_servo(graph, demo_b
     # feedback_timeout 1 s: compensator, servo and probe share this test process, which
     # the machine can stall for over 0.1 s (a stall of 126 ms once in CI); the watchdog
     # would then end the stream, which this test is not about (tests/faults test it).
+    # The path and model watchdogs are off for the same reason: the lockstep servo shares
+    # this process's one executor with a 500 Hz probe and can fall a second behind the
+    # stream on a busy machine, which is what they exist to stop (this test is about the
+    # replayed run's numbers; tests/faults and tests/nodes test them).
     comp = graph.add(CompensatorNode(context=graph.context, parameter_overrides=[
         Parameter('wait_for_subscribers', value=1), Parameter('start_delay', value=0.2),
-        Parameter('feedback_timeout', value=1.0)]))
+        Parameter('feedback_timeout', value=1.0), Parameter('path_tolerance', value=[0.0]),
+        Parameter('model_tolerance', value=-1.0)]))
     # The stand-in robot rests where the recorded run started (the compensator refuses
     # a trajectory that does not start where the robot is).
     graph.add(ServoSimNode(context=graph.context, parameter_overrides=[
         Parameter('joint_names', value=list(run.joint_names)),
         Parameter('initial_positions', value=[float(v) for v in run.taught[0]]),
-        Parameter('command_timeout', value=2.0)]))
+        Parameter('command_timeout', value=2.0),
+        # Queues that hold the whole stream (1848 commands): the one executor of this
+        # process can fall seconds behind on a busy machine, and a lockstep answer lost
+        # to a full queue would never come.
+        Parameter('qos_depth', value=5000)]))
     probe = graph.node('probe')
     states: list[Any] = []
     commands: list[Any] = []
