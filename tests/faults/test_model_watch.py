@@ -47,6 +47,17 @@ def _forward_cell(launch, probe, r0, command_joints):
     return servo, comp
 
 
+def _stream_to_its_end(probe, r):
+    """Publish ``r`` as taught_data; the compensator's final stream status (complete or
+    stopped) and the monotonic time it was sent at."""
+    t0 = time.monotonic()
+    probe.taught.publish(trajectory_msg(r))
+    final = probe.wait_status(STREAM, lambda s: s.values.get('state') in ('complete',
+                                                                          'stopped'),
+                              60, 'the stream ended', since=t0)
+    return final, t0
+
+
 def test_commands_in_the_wrong_joint_order_are_stopped_by_the_model_residual(launch, probe):
     r = ramp_trajectory(2000)
     _forward_cell(launch, probe, r[0], ['joint2', 'joint1'])    # the drive's are joint1, 2
@@ -71,11 +82,7 @@ def test_commands_in_the_wrong_joint_order_are_stopped_by_the_model_residual(lau
 def test_the_right_joint_order_streams_everything_without_a_residual(launch, probe):
     r = ramp_trajectory(800)
     _forward_cell(launch, probe, r[0], ['joint1', 'joint2'])
-    t0 = time.monotonic()
-    probe.taught.publish(trajectory_msg(r))
-    final = probe.wait_status(STREAM, lambda s: s.values.get('state') in ('complete',
-                                                                          'stopped'),
-                              60, 'the stream ended', since=t0)
+    final, _ = _stream_to_its_end(probe, r)
     assert final.values['state'] == 'complete', final.values
     assert not [s for s in probe.statuses if s.name == STREAM and s.level == ERROR]
     wait_for(lambda: probe.latest('/servo_sim: drive') is not None, what='the drive status')
@@ -89,11 +96,7 @@ def test_a_stream_the_robot_refuses_is_aborted_not_completed(launch, probe):
 
     r = ramp_trajectory(2000)                                  # joint1, joint2
     start_cell(launch, probe, [*r[0], 0.0], names=('joint1', 'joint2', 'joint3'))
-    t0 = time.monotonic()
-    probe.taught.publish(trajectory_msg(r))
-    final = probe.wait_status(STREAM, lambda s: s.values.get('state') in ('complete',
-                                                                          'stopped'),
-                              60, 'the stream ended', since=t0)
+    final, t0 = _stream_to_its_end(probe, r)
     assert final.values['state'] == 'stopped', final.values
     assert 'model residual' in final.values['stop reason'], final.values
     drive = probe.wait_status('/servo_sim: drive',
