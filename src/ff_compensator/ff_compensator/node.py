@@ -136,7 +136,8 @@ FORWARD_STOP_PATIENCE = 2.0
 #: How often [s] a running stream looks for another node commanding its robot.
 RIVAL_CHECK_PERIOD = 0.2
 #: A gap [s] between two joint_states beyond which the drive counts as paused (10 periods
-#: of 2 ms): the model check then waits feedback_timeout (:meth:`_on_joint_state`).
+#: of 2 ms, or 4 of the robot's usual intervals if longer): the model check then waits
+#: feedback_timeout (:meth:`_on_joint_state`).
 MODEL_GAP = 0.02
 #: The controlled stop is checked against this many of the last commands sent
 #: (the servo loop forgets its past within eta ~ 0.12 s; 2 s is ample).
@@ -240,6 +241,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self._feedback_grace_until = 0.0
         self._rival_checked = 0.0
         self._state_received = -1e18          # receive time of the last joint_states [s]
+        self._state_interval = 0.0            # their usual interval (running mean) [s]
         self._model_grace_until = 0.0
         self._stream_prep: Prepared | None = None
         self._waiting_timer: Timer | None = None
@@ -361,11 +363,16 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self.joint_states.drain(self._on_joint_state)
 
     def _on_joint_state(self, msg: JointState, received: float) -> None:
-        if received - self._state_received > MODEL_GAP:
+        gap = received - self._state_received
+        if gap > max(MODEL_GAP, 4.0 * self._state_interval):
             # The drive (or its broadcaster) paused: a wall-clock drive then jumps to the
             # newest command, off the predicted response for a while. The model check
             # waits feedback_timeout, as the staleness check does after our own stall.
+            # (A gap is judged against the robot's own rate, so a 50 Hz broadcaster's
+            # regular 20 ms do not count as pauses.)
             self._model_grace_until = received + self.feedback.timeout
+        if gap > 0.0:
+            self._state_interval += 0.05 * (min(gap, 1.0) - self._state_interval)
         self._state_received = received
         problem = self.feedback.update(msg.name, msg.position, received)
         if problem:
