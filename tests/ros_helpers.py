@@ -61,8 +61,12 @@ class Graph:
         self.executor.shutdown()
 
 
-def wait_for(predicate: Callable[[], bool], timeout: float = 10.0, what: str = 'condition') -> None:
-    """Poll ``predicate`` until true, or fail the test after ``timeout`` seconds."""
+def wait_for(predicate: Callable[[], bool], timeout: float = 30.0, what: str = 'condition') -> None:
+    """Poll ``predicate`` until true, or fail the test after ``timeout`` seconds.
+
+    The bound only ends a hung test; nothing is asserted about the time taken. 30 s by
+    default: discovery on a busy machine (an action server seen by its client, seen
+    once at 10 s) takes seconds when an announcement is missed."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if predicate():
