@@ -186,6 +186,21 @@ class Probe:
         assert not self.commands, f'{len(self.commands)} commands streamed'
         return after
 
+    def wait_heard(self, final: Status | None = None, drive: Status | None = None,
+                   timeout: float = 60.0) -> None:
+        """Until the probe holds every command a ``final`` stream status says was
+        published, and an answer for every step a ``drive`` status counts: this busy
+        process's executor can be seconds behind the nodes, so a status can arrive before
+        the messages it counts."""
+        if final is not None:
+            published = int(final.values['published'])
+            wait_until(lambda: len(self.commands) >= published, timeout,
+                       f'the {published} commands the stream published')
+        if drive is not None:
+            steps = int(drive.values['steps'])
+            wait_until(lambda: len(self.inputs) >= steps and len(self.states) >= steps,
+                       timeout, f'the answers to the {steps} drive steps')
+
     # -- services -------------------------------------------------------------------
     def call(self, srv_type: Any, service: str, timeout: float = 10.0,
              request: Any = None) -> tuple[Any, float]:

@@ -71,6 +71,7 @@ def _stall_run(launch, probe, policy, budget=BUDGET):
     # The drive settles on the last command and parks: every step it made is heard.
     rest = probe.wait_status(DRIVE, lambda s: s.values.get('state') == 'at rest', 30,
                              'the drive at rest', since=final.t)
+    probe.wait_heard(final, rest)
     stamps, u, w = applied_commands(probe)
     sent = probe.positions()
     # The sample each tick applied (the drive applies received commands exactly).
@@ -101,14 +102,21 @@ def _stall_run(launch, probe, policy, budget=BUDGET):
 
 def _held_run(index, stamps, wall_stop, wall_cont):
     """(first, last) tick of the drive's hold over the stall: the longest run of ticks
-    applying one sample that starts around the SIGSTOP."""
+    applying one sample, other than the final rest.
+
+    Found by its length, not by the wall times of the SIGSTOP: the drive's stamps are its
+    own due times, which its clock re-times after a stall of its own (a busy machine), so
+    they drift from the wall clock. The induced stall (OVERDUE ticks) is far longer than
+    any the machine makes; the hold must be at least half of it.
+    """
     change = np.flatnonzero(np.diff(index) != 0) + 1           # ticks applying a new sample
     starts = np.concatenate([[0], change])
     ends = np.concatenate([change - 1, [index.size - 1]])
-    ok = ((stamps[starts] > wall_stop - 100 * _MS) & (stamps[starts] < wall_cont)
-          & (ends < index.size - 1))
+    ok = ends < index.size - 1
     assert np.any(ok), 'no hold of the drive over the stall'
     j = int(np.argmax(np.where(ok, ends - starts, -1)))
+    assert ends[j] - starts[j] >= OVERDUE // 2, (
+        f'the longest hold is {ends[j] - starts[j]} ticks, not the {OVERDUE}-tick stall')
     return int(starts[j]), int(ends[j])
 
 
@@ -132,8 +140,11 @@ def test_stall_with_catch_up_jumps(launch, probe):
     assert final.values['state'] == 'complete'
     assert int(final.values['stalls']) >= 1
     assert float(final.values['shifted [ms]']) == 0.0
-    # The overdue samples are caught up at once: the drive skips most of them.
-    assert res['advance'] >= WINDOW + OVERDUE * 2 // 3
+    # The overdue samples are caught up in a burst: the drive skips samples, going on
+    # faster than the most shift allows (its test's bound). How many it skips depends on
+    # how fast this machine lets the burst out (150 when quiet, about 100 beside two busy
+    # loops), so the bound is the policy's difference, not the burst's size.
+    assert res['advance'] > WINDOW + 2 * BUDGET / T + 5
     assert res['jump_near'] > JUMP_FACTOR * du + 1e-9
     assert int(res['rest'].values['skipped commands']) > 0
 

@@ -61,6 +61,7 @@ def test_start_far_from_r0_with_approach_streams_within_w_max(launch, probe):
     approach = int(final.values['approach samples'])
     rest = probe.wait_status(DRIVE, lambda s: s.values.get('state') == 'at rest', 30,
                              'the drive at rest', since=final.t)
+    probe.wait_heard(final, rest)
     u = probe.positions()
     w = np.array([m.velocity for _, m in list(probe.inputs)])
     print(f'\napproach: {approach} samples ({approach * 0.002:.3f} s), {u.shape[0]} streamed, '

@@ -137,7 +137,7 @@ FORWARD_STOP_PATIENCE = 2.0
 RIVAL_CHECK_PERIOD = 0.2
 #: A gap [s] between two joint_states beyond which the drive counts as paused (10 periods
 #: of 2 ms, or 4 of the robot's usual intervals if longer): the model check then waits
-#: feedback_timeout (:meth:`_on_joint_state`).
+#: twice the gap, at most feedback_timeout (:meth:`_on_joint_state`).
 MODEL_GAP = 0.02
 #: The controlled stop is checked against this many of the last commands sent
 #: (the servo loop forgets its past within eta ~ 0.12 s; 2 s is ample).
@@ -366,11 +366,13 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         gap = received - self._state_received
         if gap > max(MODEL_GAP, 4.0 * self._state_interval):
             # The drive (or its broadcaster) paused: a wall-clock drive then jumps to the
-            # newest command, off the predicted response for a while. The model check
-            # waits feedback_timeout, as the staleness check does after our own stall.
-            # (A gap is judged against the robot's own rate, so a 50 Hz broadcaster's
-            # regular 20 ms do not count as pauses.)
-            self._model_grace_until = received + self.feedback.timeout
+            # newest command and is off the predicted response for about as long as it
+            # paused. The model check waits twice the pause (at most feedback_timeout),
+            # so on a busy machine, whose many short gaps each cost only their double, it
+            # still judges most readings. (A gap is judged against the robot's own rate:
+            # a 50 Hz broadcaster's regular 20 ms do not count as pauses.)
+            self._model_grace_until = max(self._model_grace_until, received + min(
+                2.0 * gap, self.feedback.timeout))
         if gap > 0.0:
             self._state_interval += 0.05 * (min(gap, 1.0) - self._state_interval)
         self._state_received = received
