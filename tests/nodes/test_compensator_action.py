@@ -140,6 +140,8 @@ def test_moveit_goal_succeeds_in_the_controllers_order(graph):
     prep = cell.comp.prepared
     assert prep.taught.joint_names == GOAL_ORDER                     # the goal's order
     u = prep.commands
+    # The result can overtake the last commands on this process's one executor.
+    wait_for(lambda: len(cell.commands) >= u.shape[0], what='every command')
     assert len(cell.commands) == u.shape[0]
     # The Float64MultiArray is in the controller's order: column k is CONTROLLER[k].
     np.testing.assert_array_equal(np.array(cell.commands), u[:, [1, 0]])
@@ -178,6 +180,9 @@ def test_cancel_ends_canceled_after_a_controlled_stop(graph):
     future = handle.get_result_async()
     wait_for(future.done, timeout=20, what='the goal result')
     assert future.result().status == GoalStatus.STATUS_CANCELED
+    comp = cell.comp
+    wait_for(lambda: comp.last_stats is not None
+             and len(cell.commands) >= comp.last_stats.published, what='every command')
     u = np.array(cell.commands)
     assert u.shape[0] < cell.comp.prepared.commands.shape[0] + 100   # it did not run out
     v = np.diff(u, axis=0) / T
@@ -225,6 +230,7 @@ def test_a_goal_refused_while_one_streams_leaves_the_first_alone(graph, second):
     wait_for(future.done, timeout=20, what='the first goal result')
     assert future.result().status == GoalStatus.STATUS_SUCCEEDED, \
         future.result().result.error_string
+    wait_for(lambda: len(cell.commands) >= prep.commands.shape[0], what='every command')
     assert len(cell.commands) == prep.commands.shape[0]
 
 
