@@ -114,7 +114,10 @@ def test_wall_clock_mode_runs_its_own_clock_and_holds(graph):
     # drive is parked (unchanged state), so there are more messages than steps.
     assert steps >= 200 and len(states) > steps
     parked = servo.drive.state.position.tolist()
-    assert list(states[-1].position) == list(states[-2].position) == parked
+    # The probe can be behind the drive on a busy machine: until two of the parked
+    # state's broadcasts have come (nothing else may come after them).
+    wait_for(lambda: len(states) >= 2 and list(states[-1].position) == parked
+             and list(states[-2].position) == parked, what='the parked state broadcast')
     assert states[-1].position[0] == pytest.approx(0.01, abs=2e-3)
 
 
