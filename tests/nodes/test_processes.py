@@ -62,7 +62,10 @@ def test_remapped_compensator_and_servo_processes(graph, processes):
     processes('servo_sim', 'node', {'joint_names': ['joint1', 'joint2'],
                                     'initial_positions': [float(v) for v in r[0]],
                                     'command_timeout': 2.0}, cell)
-    processes('ff_compensator', 'node', {'wait_for_subscribers': 2, 'start_delay': 0.1},
+    # feedback_timeout 1 s: the lockstep servo's answers can lag 0.1 s (the default) on a
+    # busy machine, and the watchdog would end the stream, which this test is not about.
+    processes('ff_compensator', 'node', {'wait_for_subscribers': 2, 'start_delay': 0.1,
+                                         'feedback_timeout': 1.0},
               {**cell, 'taught_data': '/cell/taught'})
     probe = graph.node('probe')
     commands, states = [], []
@@ -84,7 +87,8 @@ def test_remapped_compensator_and_servo_processes(graph, processes):
                 start=r[0]).settle_samples
     held = np.vstack([r, np.repeat(r[-1:], h, axis=0)])
     assert h > 0
-    wait_for(lambda: len(commands) == len(held) and len(answers()) == len(held), timeout=30,
+    wait_for(lambda: len(commands) == len(held) and len(states) >= len(held)
+             and len(answers()) == len(held), timeout=60,
              what='every sample through both processes')
     mu = select_pole_for_trajectory(r, 0.7, 150.0, 0.002).mu
     u = compensate(held, mu, 150.0, 37.5, 0.002)
