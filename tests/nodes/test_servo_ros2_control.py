@@ -120,8 +120,9 @@ def test_forward_commands_are_in_the_nodes_joint_order(graph):
     pub.publish(Float64MultiArray(data=[0.05, -0.03, 0.0]))
     wait_for(lambda: servo.commands == 1 and servo.drive.at_rest(servo._command),
              what='the drive at rest on the command')
-    n = len(states)
-    wait_for(lambda: len(states) > n, what='a joint_states after rest')
+    # The probe can be behind the drive on a busy machine: until a broadcast of the rest.
+    wait_for(lambda: bool(states) and np.allclose(states[-1].position, [0.05, -0.03, 0.0],
+                                                  atol=1e-4), what='a joint_states at rest')
     last = states[-1]
     assert list(last.name) == ['b', 'a', 'c']
     np.testing.assert_allclose(last.position, [0.05, -0.03, 0.0], atol=1e-4)
