@@ -14,6 +14,7 @@ Float64MultiArray commands (a perfect drive), or holds still (a blocked joint).
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -109,7 +110,18 @@ def _cell(graph, *, follow: bool = True, **params: Any) -> Cell:
     probe.create_subscription(Float64MultiArray, COMMANDS, on_command,
                               QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
     wait_for(lambda: not comp.feedback.unknown(list(CONTROLLER)), what='joint_states')
-    wait_for(lambda: client.server_is_ready(), what='the action server')
+    end = time.monotonic() + 30.0
+    while not client.server_is_ready() and time.monotonic() < end:
+        time.sleep(0.01)
+    if not client.server_is_ready():
+        # In two full runs of the suite (one quiet, one beside busy loops) a client never
+        # saw its in-process server, within 10 s and within 30 s (cause not found): a
+        # new client discovers it anew.
+        client.destroy()
+        client = ActionClient(probe, FollowJointTrajectory,
+                              '/ff_compensator/follow_joint_trajectory')
+        cell.client = client
+        wait_for(lambda: client.server_is_ready(), what='the action server (second client)')
     wait_for(lambda: comp.controller_pub.get_subscription_count() >= 1, what='commands matched')
     return cell
 
