@@ -42,7 +42,8 @@ from rclpy.type_support import check_is_valid_msg_type
 __all__ = ['declare_config', 'read_config_values', 'changed_values', 'spin_node',
            'stamp_from_ns', 'ns_from_stamp', 'diagnostic_array', 'ExecutorCalls',
            'EXECUTORS', 'EXECUTOR_ENV', 'requested_executor', 'events_unsupported',
-           'untracked_subscription', 'PolledSubscription', 'log_at', 'SWITCH_INTERVAL']
+           'untracked_subscription', 'PolledSubscription', 'log_at', 'SWITCH_INTERVAL',
+           'publisher_nodes']
 
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
           float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
@@ -416,3 +417,11 @@ class PolledSubscription:
             if not self._destroyed:
                 self._destroyed = True
                 self._handle.destroy_when_not_in_use()
+
+
+def publisher_nodes(node: Node, topic: str) -> list[str]:
+    """``'<namespace>/<name>'`` of every publisher endpoint on ``topic``, sorted, one entry
+    per endpoint: two nodes of one name (a launch started twice) give two entries. The
+    compensator and servo_sim use it for "one commander per robot"."""
+    return sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                  for i in node.get_publishers_info_by_topic(topic))

@@ -20,6 +20,7 @@ from ff_common.validation import check_positive
 from numpy.typing import NDArray
 
 from .compensator import Discretization
+from .goal import MAX_START_WAIT
 from .optimal import OBJECTIVES, Objective
 
 __all__ = ['Selection', 'Discretization', 'StartMode', 'OutputMode', 'CompensatorConfig',
@@ -288,9 +289,9 @@ MIN_ACCELERATION = 0.01
 MAX_FEEDBACK_TIMEOUT = 1.0
 #: MAX_FEEDBACK_WAIT [s]: the wait for a joint never heard (5 s by default).
 MAX_FEEDBACK_WAIT = 60.0
-#: MAX_START_DELAY [s]: the node's own start delay; a header.stamp may not ask for more
-#: either (ff_compensator.goal.MAX_START_WAIT).
-MAX_START_DELAY = 60.0
+#: MAX_START_DELAY [s]: the node's own start delay, bounded like a header.stamp's wait
+#: (one rule, one home: ff_compensator.goal.MAX_START_WAIT).
+MAX_START_DELAY = MAX_START_WAIT
 
 
 def _bounded(name: str, value: Any, low: float, high: float, unit: str,

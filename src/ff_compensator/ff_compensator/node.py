@@ -77,7 +77,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ff_common.deadline import DeadlineStreamer, StreamStats
 from ff_common.cdr import encode_joint_trajectory
 from ff_common.ros import (ExecutorCalls, changed_values, declare_config, diagnostic_array,
-                           PolledSubscription, log_at, read_config_values, spin_node)
+                           PolledSubscription, log_at, publisher_nodes, read_config_values,
+                           spin_node)
 from ff_common.taught import TrajectoryError
 from numpy.typing import NDArray
 from rcl_interfaces.msg import SetParametersResult
@@ -729,11 +730,8 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         for pub in (self.command_pub, self.controller_pub):
             if pub is None:
                 continue
-            # Endpoints, not names: a second node of the same name (the same launch started
-            # twice) is a second publisher too.
-            infos = self.get_publishers_info_by_topic(pub.topic_name)
-            if len(infos) > 1:
-                names = [f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos]
+            names = publisher_nodes(self, pub.topic_name)
+            if len(names) > 1:
                 if me in names:
                     names.remove(me)
                 return (f'another publisher commands the robot on {pub.topic_name}: '

@@ -180,7 +180,8 @@ from trajectory_msgs.msg import JointTrajectoryPoint
 
 from ff_common.deadline import DeadlineStreamer
 from ff_common.ros import (changed_values, declare_config, diagnostic_array, log_at,
-                           ns_from_stamp, read_config_values, spin_node, stamp_from_ns)
+                           ns_from_stamp, publisher_nodes, read_config_values, spin_node,
+                           stamp_from_ns)
 from ff_common.taught import TrajectoryError, from_joint_trajectory
 
 from .config import MODEL_FIELDS, ServoConfig, ServoConfigError, drive_mode, plant, validate
@@ -547,9 +548,7 @@ class ServoSimNode(Node):  # type: ignore[misc]  # rclpy ships no type informati
         compensators, a replay beside a compensator) are conflicting orders. The drive
         then raises an ERROR and holds its last command until ``~/reset``."""
         topic = self.command_sub.topic_name
-        # Endpoints, not names: two nodes of one name (a launch started twice) are two.
-        nodes = sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}'
-                       for i in self.get_publishers_info_by_topic(topic))
+        nodes = publisher_nodes(self, topic)
         if len(nodes) < 2:
             return
         with self._lock:
