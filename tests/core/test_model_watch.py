@@ -131,3 +131,51 @@ def test_a_start_offset_within_start_tolerance_is_allowed_for(stream):
     assert watch.check(0, y[0]) is not None                   # the offset alone trips it
     watch.allow_offset(offset)
     assert _first_trip(watch, lambda n: y[n]) is None
+
+
+def _paused_drive(u, k0, gap):
+    """What a drive answers when ``gap`` commands from k0 on do not reach it (it keeps
+    the last one) and the next one does: it jumps to the newest."""
+    held = u.copy()
+    held[k0:k0 + gap] = u[k0 - 1]
+    y, _, _, _ = simulate_plain(held, KP, KV, T, W_M)
+    return y
+
+
+def test_a_pause_of_the_feedback_timeout_is_allowed_for_by_the_slack(stream):
+    """A pause of 100 ms (feedback_timeout) at the fastest motion: judged with the plain
+    tolerance, the drive's jump after it trips the watch; with the slack of the pause over
+    twice the pause (what the node grants), it does not."""
+    r, u = stream
+    gap = WINDOW - 1
+    k0 = int(np.argmax(np.max(np.abs(np.diff(u, axis=0)), axis=1))) - gap // 2
+    y = _paused_drive(u, k0, gap)
+    watch = _watch(r, u)
+    readings = [n for n in range(u.shape[0]) if not k0 <= n < k0 + gap]   # none in the pause
+    plain = [n for n in readings if watch.check(n, y[n]) is not None]
+    assert plain and min(plain) >= k0 + gap, plain[:3]
+    slack = [n for n in readings
+             if watch.check(n, y[n], gap if n < k0 + 3 * gap else 0) is not None]
+    assert slack == []
+
+
+def test_the_slack_is_what_the_prediction_moves_over_twice_the_gap(stream):
+    r, u = stream
+    watch = _watch(r, u)
+    n, gap = 700, 10
+    np.testing.assert_array_equal(watch.slack(n, 0), 0.0)
+    expected = (np.max(watch.predicted[n + 1 - 2 * gap:n + 2], axis=0)
+                - np.min(watch.predicted[n + 1 - 2 * gap:n + 2], axis=0))
+    np.testing.assert_allclose(watch.slack(n, gap), expected, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize('gap', [0, 10, WINDOW - 1])
+def test_the_wrong_joint_order_trips_it_even_after_pauses(stream, gap):
+    """On a busy machine every reading may follow a pause: the wrong order is still caught
+    within 100 ms and 50 mrad (the slack is what the prediction moves, small at a start)."""
+    r, u = stream
+    y, _, _, _ = simulate_plain(u[:, [2, 1, 0]], KP, KV, T, W_M, initial=u[0])
+    watch = _watch(r, u)
+    n = next((n for n in range(u.shape[0]) if watch.check(n, y[n], gap) is not None), None)
+    assert n is not None
+    assert n * T <= 0.1 and np.max(np.abs(y[n] - y[0])) <= 0.05, n

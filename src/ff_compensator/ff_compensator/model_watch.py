@@ -164,6 +164,23 @@ class ModelWatch:
         extra residual it can cause."""
         self.tolerance = self.tolerance + np.abs(np.asarray(offset, dtype=float))
 
+    def slack(self, n: int, gap: int) -> NDArray[np.float64]:
+        """Per-joint widening [rad] after the feedback paused for ``gap`` samples: how far
+        the prediction moves over the last ``2 * gap`` samples up to n + 1.
+
+        A wall-clock drive that paused jumps to the newest command; its response then
+        differs from the smooth predicted one by about the distance the commands moved
+        while it paused, and never by more than the prediction moves over twice the pause
+        (the jump and the recovery). A robot that does not follow its commands leaves
+        that band too, a few samples later than the plain tolerance.
+        """
+        if gap <= 0:
+            return np.zeros(self.tolerance.shape)
+        last = min(int(n) + 1, self.predicted.shape[0] - 1)
+        first = max(0, last - 2 * int(gap))
+        out: NDArray[np.float64] = np.ptp(self.predicted[first:last + 1], axis=0)
+        return out
+
     def residual(self, n: int, y: npt.ArrayLike) -> NDArray[np.float64]:
         """Per-joint |y - y_hat[k]| at the k of the window [n - window, n] closest to y
         (in units of each joint's tolerance: the k minimizing the largest ratio) [rad]."""
@@ -176,11 +193,16 @@ class ModelWatch:
         out: NDArray[np.float64] = diff[k]
         return out
 
-    def check(self, n: int, y: npt.ArrayLike) -> ModelResidual | None:
-        """The joint beyond its tolerance after sample ``n`` was sent, or None."""
+    def check(self, n: int, y: npt.ArrayLike, gap: int = 0) -> ModelResidual | None:
+        """The joint beyond its tolerance after sample ``n`` was sent, or None.
+
+        ``gap`` [samples]: the feedback paused that long lately; the tolerance is widened
+        by :meth:`slack` for it.
+        """
+        tolerance = self.tolerance + self.slack(n, gap)
         res = self.residual(n, y)
-        ratio = res / self.tolerance
+        ratio = res / tolerance
         j = int(np.argmax(ratio))
         if ratio[j] <= 1.0:
             return None
-        return ModelResidual(self.names[j], float(res[j]), float(self.tolerance[j]), int(n))
+        return ModelResidual(self.names[j], float(res[j]), float(tolerance[j]), int(n))

@@ -66,6 +66,7 @@ ROS-free modules; this file only wires topics, services and parameters.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import replace
@@ -244,6 +245,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self._state_received = -1e18          # receive time of the last joint_states [s]
         self._state_interval = 0.0            # their usual interval (running mean) [s]
         self._model_grace_until = 0.0
+        self._model_gap = 0.0                 # longest joint_states pause in that grace [s]
         self._stream_prep: Prepared | None = None
         self._waiting_timer: Timer | None = None
         self._run: Run | None = None          # the prepared or running trajectory
@@ -368,10 +370,15 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         if gap > max(MODEL_GAP, 4.0 * self._state_interval):
             # The drive (or its broadcaster) paused: a wall-clock drive then jumps to the
             # newest command and is off the predicted response for about as long as it
-            # paused. The model check waits twice the pause (at most feedback_timeout),
-            # so on a busy machine, whose many short gaps each cost only their double, it
-            # still judges most readings. (A gap is judged against the robot's own rate:
-            # a 50 Hz broadcaster's regular 20 ms do not count as pauses.)
+            # paused. For twice the pause (at most feedback_timeout) the model check
+            # widens its tolerance by what the prediction moves over that long
+            # (ModelWatch.slack) rather than looking away: on a busy machine, with its
+            # many short gaps, a robot that does not follow is still caught. (A gap is
+            # judged against the robot's own rate: a 50 Hz broadcaster's regular 20 ms do
+            # not count as pauses.)
+            if received >= self._model_grace_until:
+                self._model_gap = 0.0
+            self._model_gap = max(self._model_gap, min(gap, self.feedback.timeout))
             self._model_grace_until = max(self._model_grace_until, received + min(
                 2.0 * gap, self.feedback.timeout))
         if gap > 0.0:
@@ -848,9 +855,11 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         y = self.feedback.last(names)
         violation = path_violation(prep.reference[min(n, prep.reference.shape[0] - 1)], y,
                                    names, tolerance)
-        residual = (model.check(n, y) if model is not None
-                    and now >= max(self._feedback_grace_until, self._model_grace_until)
-                    else None)
+        residual = None
+        if model is not None and now >= self._feedback_grace_until:
+            gap = (0 if now >= self._model_grace_until
+                   else int(math.ceil(self._model_gap / prep.config.period)))
+            residual = model.check(n, y, gap)
         if violation is not None:
             self._pending_abort = str(violation)
         elif residual is not None:
