@@ -202,7 +202,7 @@ class Probe:
                        timeout, f'the answers to the {steps} drive steps')
 
     # -- services -------------------------------------------------------------------
-    def call(self, srv_type: Any, service: str, timeout: float = 10.0,
+    def call(self, srv_type: Any, service: str, timeout: float = 30.0,
              request: Any = None) -> tuple[Any, float]:
         """Call ``service``; (response, seconds from the call to the response)."""
         client = self._clients.get(service)

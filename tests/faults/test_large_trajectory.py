@@ -165,13 +165,15 @@ def _run(launch, probe, tmp_path):
             if time.monotonic() - t0 > 120:
                 pytest.fail(f'the stream did not start within 120 s:\n{comp.output()[-3000:]}')
             t_call = time.monotonic() - t0
-            _, latency = caller.call(GetState, '/ff_compensator/get_state')
+            # 60 s: a bound on a hung call only; how long one takes is printed, and beside
+            # two busy loops the 40 MB's receipt kept one waiting for more than 10 s.
+            _, latency = caller.call(GetState, '/ff_compensator/get_state', timeout=60.0)
             calls.append((t_call, latency))
             rss.append(comp.status_kb('VmRSS'))
         started = time.monotonic() - t0
         for _ in range(5):                                        # while streaming
-            calls.append((time.monotonic() - t0, caller.call(GetState,
-                                                             '/ff_compensator/get_state')[1]))
+            calls.append((time.monotonic() - t0, caller.call(
+                GetState, '/ff_compensator/get_state', timeout=60.0)[1]))
     finally:
         caller_graph.close()
         if 'sender' in locals():

@@ -61,10 +61,9 @@ def _stall_run(launch, probe, policy, budget=BUDGET):
     probe.taught.publish(trajectory_msg(r))
     wait_for(lambda: len(probe.commands) >= 700, timeout=30, what='the stream under way')
     os.kill(comp.pid, signal.SIGSTOP)
-    t_stop, wall_stop = time.monotonic(), time.time_ns()
+    t_stop = time.monotonic()
     time.sleep(STALL)
     os.kill(comp.pid, signal.SIGCONT)
-    wall_cont = time.time_ns()
     final = probe.wait_status(
         STREAM, lambda s: s.values.get('state') in ('complete', 'stopped'), 30,
         'the stream ended', since=t_stop)
@@ -81,16 +80,22 @@ def _stall_run(launch, probe, policy, budget=BUDGET):
     jumps = np.max(np.abs(np.diff(u, axis=0)), axis=1)
     jumps[~consecutive] = 0.0
     du = float(np.max(np.abs(np.diff(nominal_commands(r), axis=0))))
-    k0, k1 = _held_run(index, stamps, wall_stop, wall_cont)
-    after = slice(max(k0 - 10, 0), min(k1 + AFTER, jumps.size))
-    # The most samples the drive went through in WINDOW ticks from the hold on.
-    ahead = index[k0 + WINDOW:min(k1 + AFTER + WINDOW, index.size)]
-    advance = int(np.max(ahead - index[k0:k0 + ahead.size]))
-    result = {'final': final, 'rest': rest, 'w': w, 'du': du, 'advance': advance,
-              'jump': float(jumps.max()), 'jump_near': float(jumps[after].max())}
-    print(f'\non_stall={policy}: applied jump max {result["jump"] / du:.2f} du, around the '
-          f'stall {result["jump_near"] / du:.2f} du (du = {du:.3e} rad); {advance} samples '
-          f'in {WINDOW} ticks at most after the {(k1 - k0) * T * 1e3:.0f} ms hold; max |w| '
+    result = {'final': final, 'rest': rest, 'w': w, 'du': du, 'jump': float(jumps.max())}
+    if policy != 'abort':
+        # What separates shift from catch_up, from the hold over the stall on. (An abort
+        # ends in a stop, judged by its own test; the drive's hold, seen from a busy
+        # machine's re-timed drive, need not be the longest run there.)
+        k0, k1 = _held_run(index)
+        after = slice(max(k0 - 10, 0), min(k1 + AFTER, jumps.size))
+        # The most samples the drive went through in WINDOW ticks from the hold on.
+        ahead = index[k0 + WINDOW:min(k1 + AFTER + WINDOW, index.size)]
+        result['advance'] = int(np.max(ahead - index[k0:k0 + ahead.size]))
+        result['jump_near'] = float(jumps[after].max())
+        print(f'\non_stall={policy}: around the stall applied jumps up to '
+              f'{result["jump_near"] / du:.2f} du, {result["advance"]} samples in {WINDOW} '
+              f'ticks at most after the {(k1 - k0) * T * 1e3:.0f} ms hold')
+    print(f'\non_stall={policy}: applied jump max {result["jump"] / du:.2f} du '
+          f'(du = {du:.3e} rad); max |w| '
           f'{np.max(np.abs(w)):.4f} rad/s, saturated {saturated_samples(rest)}; '
           f'stream {final.values["state"]}: '
           f'{final.values["published"]} published, stalls {final.values["stalls"]}, worst '
@@ -100,7 +105,7 @@ def _stall_run(launch, probe, policy, budget=BUDGET):
     return result
 
 
-def _held_run(index, stamps, wall_stop, wall_cont):
+def _held_run(index):
     """(first, last) tick of the drive's hold over the stall: the longest run of ticks
     applying one sample, other than the final rest.
 
