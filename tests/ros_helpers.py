@@ -112,6 +112,9 @@ def trajectory_msg(positions: np.ndarray, period: float = 0.002,
 #: something else. Its own tests (tests/core/test_model_watch.py, tests/faults/
 #: test_model_watch.py) use robots that follow, or that fail to on purpose.
 STILL_ROBOT_MODEL_TOLERANCE = -1.0
+#: ``robot_command_timeout`` for a compensator commanding a FakeRobot, which never gives a
+#: motion up (this test process's executor can stall for more than the default 0.1 s).
+FAKE_ROBOT_COMMAND_TIMEOUT = 0.0
 
 
 class FakeRobot:

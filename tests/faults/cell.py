@@ -219,6 +219,12 @@ class Probe:
         return future.result(), time.perf_counter() - t0
 
 
+#: The servo's command_timeout in :func:`start_cell` (and the compensator's
+#: robot_command_timeout): long enough that no pause of a busy machine makes the drive
+#: give a motion up, unless a test asks for the product's 0.1 s.
+CELL_COMMAND_TIMEOUT = 1.0
+
+
 def start_cell(launch: Callable[..., Process], probe: Probe, r0: Sequence[float] | None, *,
                servo: Mapping[str, Any] | None = None,
                compensator: Mapping[str, Any] | None = None,
@@ -231,12 +237,15 @@ def start_cell(launch: Callable[..., Process], probe: Probe, r0: Sequence[float]
     ``feedback_timeout`` defaults to :data:`FAKE_ROBOT_FEEDBACK_TIMEOUT`.
     """
     servo_proc = None
+    drive = {'command_timeout': CELL_COMMAND_TIMEOUT, **(servo or {})}
     if r0 is not None:
         servo_proc = launch('servo_sim', {'joint_names': list(names),
                                           'initial_positions': [float(v) for v in r0],
-                                          **(servo or {})})
-    patience = {'feedback_timeout': FAKE_ROBOT_FEEDBACK_TIMEOUT,
-                'model_tolerance': STILL_ROBOT_MODEL_TOLERANCE} if r0 is None else {}
+                                          **drive})
+    # The compensator knows when its robot gives a motion up; the FakeRobot never does.
+    patience = ({'feedback_timeout': FAKE_ROBOT_FEEDBACK_TIMEOUT,
+                 'model_tolerance': STILL_ROBOT_MODEL_TOLERANCE, 'robot_command_timeout': 0.0}
+                if r0 is None else {'robot_command_timeout': drive['command_timeout']})
     comp = launch('ff_compensator', {'start_delay': 0.1,
                                      'wait_for_subscribers': 1 if r0 is None else 2,
                                      **patience, **(compensator or {})})

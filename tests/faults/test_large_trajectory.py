@@ -181,9 +181,12 @@ def _run(launch, probe, tmp_path):
             sender.wait(5)
         stalls = monitor.stop() if 'monitor' in locals() else []
     response, _ = probe.call(Trigger, '/ff_compensator/stop')
-    assert response.success, f'{response.message}:\n{comp.output()[-3000:]}'
     final = probe.wait_status(STREAM, lambda s: s.values.get('state') == 'stopped', 30,
                               'the stream stopped', since=t0)
+    # The stop ends the stream, unless the watchdog already has: beside two busy loops
+    # this process's FakeRobot once paused for more than feedback_timeout (1 s).
+    assert response.success or 'feedback lost' in final.values.get('stop reason', ''), (
+        f'{response.message}:\n{comp.output()[-3000:]}')
     assert int(final.values['total']) < 10_000
     peak = max(comp.status_kb('VmHWM'), *rss)
     after = _settled_rss(comp)

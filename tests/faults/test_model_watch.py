@@ -19,7 +19,7 @@ import time
 import numpy as np
 import pytest
 
-from faults.cell import ERROR, STREAM, wait_alive
+from faults.cell import CELL_COMMAND_TIMEOUT, ERROR, STREAM, wait_alive
 from ros_helpers import ramp_trajectory, trajectory_msg, wait_for
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -29,12 +29,16 @@ FORWARD = '/forward_position_controller/commands'
 
 
 def _forward_cell(launch, probe, r0, command_joints):
+    # command_timeout 1 s on both sides: no pause of a busy machine makes the drive give
+    # the motion up (and the compensator end the stream for it) before the model check.
     servo = launch('servo_sim', {'joint_names': NAMES,
                                  'initial_positions': [float(v) for v in r0],
-                                 'command_source': 'forward', 'mode': 'wall_clock'})
+                                 'command_source': 'forward', 'mode': 'wall_clock',
+                                 'command_timeout': CELL_COMMAND_TIMEOUT})
     comp = launch('ff_compensator', {'start_delay': 0.1, 'wait_for_subscribers': 1,
                                      'feedback_timeout': 0.5, 'command_topic': FORWARD,
-                                     'command_joints': command_joints})
+                                     'command_joints': command_joints,
+                                     'robot_command_timeout': CELL_COMMAND_TIMEOUT})
     procs = [servo, comp]
     node = probe.node
     wait_alive(procs, lambda: probe.taught.get_subscription_count() >= 1, 60,

@@ -4,8 +4,8 @@
   within feedback_timeout (0.1 s), raises an ERROR on /diagnostics naming the
   cause, and ends the stream with a controlled stop;
 * SIGKILL of the compensator: the servo raises an ERROR ('commands stopped
-  mid-motion') within command_timeout (0.1 s) and holds: its joint_states keep
-  coming and settle;
+  mid-motion') after its command_timeout (``cell.CELL_COMMAND_TIMEOUT``) and holds:
+  its joint_states keep coming and settle;
 * stale feedback from a fake joint_state_broadcaster (the probe's FakeRobot)
   that falls silent: the same ERROR and controlled stop.
 

@@ -167,3 +167,37 @@ def test_stall_with_abort_stops_under_control(launch, probe):
     assert u.shape[0] == int(final.values['published']) < 2000
     assert at_rest_tail(u, 50)
     assert saturated_samples(res['rest']) == 0
+
+
+def test_a_stall_beyond_the_robot_command_timeout_is_never_resumed(launch, probe):
+    """The servo gives the motion up after its command_timeout (0.1 s, the product's
+    default on both sides) and holds; the compensator, 300 ms late, ends the stream
+    holding the last command it sent (on_stall shift would resume the motion), names the
+    robot's timeout, and sends nothing more. Issue 18, item 6: it resumed, and the goal
+    SUCCEEDED."""
+    r = ramp_trajectory(2000)
+    _, comp = start_cell(launch, probe, r[0], servo={'mode': 'wall_clock',
+                                                     'command_timeout': 0.1})
+    probe.taught.publish(trajectory_msg(r))
+    wait_for(lambda: len(probe.commands) >= 700, timeout=30, what='the stream under way')
+    os.kill(comp.pid, signal.SIGSTOP)
+    t_stop = time.monotonic()
+    time.sleep(STALL)
+    os.kill(comp.pid, signal.SIGCONT)
+    final = probe.wait_status(
+        STREAM, lambda s: s.values.get('state') in ('complete', 'stopped'), 30,
+        'the stream ended', since=t_stop)
+    assert final.values['state'] == 'stopped', final.values
+    reason = final.values['stop reason']
+    assert "longer than the robot's command timeout (100 ms" in reason, reason
+    assert 'not resumed' in reason
+    rest = probe.wait_status(DRIVE, lambda s: s.values.get('state') == 'at rest', 30,
+                             'the drive at rest', since=final.t)
+    probe.wait_heard(final, rest)
+    u = probe.positions()
+    published = int(final.values['published'])
+    assert u.shape[0] == published == int(final.values['stop from sample']) < 2000
+    # The drive gave up mid-motion and holds the last command it had: where it rests.
+    assert int(rest.values['mid-motion command timeouts']) >= 1, rest.values
+    y = np.array(probe.states[-1][1].position)
+    np.testing.assert_allclose(y, u[-1], rtol=0, atol=1e-6)

@@ -29,7 +29,8 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from control_msgs.action import FollowJointTrajectory
 from control_msgs.msg import JointTolerance
-from ros_helpers import STILL_ROBOT_MODEL_TOLERANCE, FakeRobot, wait_for
+from ros_helpers import (FAKE_ROBOT_COMMAND_TIMEOUT, STILL_ROBOT_MODEL_TOLERANCE, FakeRobot,
+                         wait_for)
 from ff_compensator.node import CompensatorNode
 
 pytestmark = pytest.mark.ros
@@ -93,6 +94,7 @@ def _cell(graph, *, follow: bool = True, **params: Any) -> Cell:
     params.setdefault('feedback_timeout', 1.0)     # one loaded executor serves everything
     # The FakeRobot jumps to each command (or rests): not the model's loop.
     params.setdefault('model_tolerance', STILL_ROBOT_MODEL_TOLERANCE)
+    params.setdefault('robot_command_timeout', FAKE_ROBOT_COMMAND_TIMEOUT)
     overrides = [Parameter('start_delay', value=0.05), Parameter('command_topic', value=COMMANDS),
                  Parameter('command_joints', value=list(CONTROLLER))]
     overrides += [Parameter(k, value=v) for k, v in params.items()]
@@ -363,7 +365,8 @@ def test_a_trajectory_before_the_first_joint_states_waits_for_them(graph):
 
     comp = graph.add(CompensatorNode(context=graph.context, parameter_overrides=[
         Parameter('start_delay', value=0.05), Parameter('feedback_timeout', value=1.0),
-        Parameter('wait_for_subscribers', value=1)]))
+        Parameter('wait_for_subscribers', value=1),
+        Parameter('robot_command_timeout', value=FAKE_ROBOT_COMMAND_TIMEOUT)]))
     probe = graph.node('planner')
     got: list[JointState] = []
     probe.create_subscription(JointState, 'modified_taught_data', got.append,

@@ -32,8 +32,8 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from ros_helpers import (STILL_ROBOT_MODEL_TOLERANCE, FakeRobot, ramp_trajectory,
-                         trajectory_msg, wait_for)
+from ros_helpers import (FAKE_ROBOT_COMMAND_TIMEOUT, STILL_ROBOT_MODEL_TOLERANCE, FakeRobot,
+                         ramp_trajectory, trajectory_msg, wait_for)
 from faults.cell import NOT_STREAMING
 from ff_compensator.node import STOP_HOLD, TAUGHT_QOS, CompensatorNode
 
@@ -131,6 +131,8 @@ def _setup(graph, *, robot_at: Any = R0, robot: bool = True, follow: bool = True
     params.setdefault('feedback_timeout', 1.0)
     # The FakeRobot jumps to each command (or rests): not the model's loop.
     params.setdefault('model_tolerance', STILL_ROBOT_MODEL_TOLERANCE)
+    # Nor does it ever give a motion up (a test about that sets it).
+    params.setdefault('robot_command_timeout', FAKE_ROBOT_COMMAND_TIMEOUT)
     overrides = [Parameter('start_delay', value=0.05), Parameter('wait_for_subscribers', value=1)]
     overrides += [Parameter(k, value=v) for k, v in params.items()]
     comp = graph.add(CompensatorNode(context=graph.context, parameter_overrides=overrides))
@@ -581,6 +583,31 @@ def test_on_stall_change_applies_to_the_next_trajectory(graph):
     assert comp.last_stats.complete
     assert values['on_stall'] == 'shift'        # the policy this stream ran with
     assert len(cell.got) == FAST.shape[0] + comp.prepared.settle_samples
+
+
+def test_a_stall_longer_than_the_robot_command_timeout_ends_the_stream_holding(graph):
+    """The robot gives a motion up after robot_command_timeout without a command: a longer
+    stall ends the stream whatever on_stall says (here shift, which would resume), and
+    nothing more is sent: the robot holds the last command it had."""
+    cell = _setup(graph, on_stall='shift', stall_budget=STALL_BUDGET,
+                  robot_command_timeout=STALL_BUDGET)
+    comp = cell.comp
+    cell.pub.publish(trajectory_msg(FAST))
+    _under_way(cell, 300)
+    _stall_stream(2 * STALL_BUDGET)
+    values = cell.wait_stream_end()
+    assert re.fullmatch(r"aborted: stall of [0-9.]+ ms, longer than the robot's command "
+                        r'timeout \(500 ms, robot_command_timeout\): the robot has given the '
+                        r'motion up; holding the last command, not resumed',
+                        values['stop reason']), values
+    assert not comp.last_stats.complete
+    u = cell.commands()
+    stop_from = int(values['stop from sample'])
+    # Nothing after the stall: the last command is the one the robot holds, mid-motion.
+    assert u.shape[0] == comp.last_stats.published == stop_from
+    assert 300 <= stop_from < FAST.shape[0]
+    np.testing.assert_array_equal(u, comp.prepared.commands[:stop_from])
+    assert _speed_at(u, stop_from) > 0.1
 
 
 @pytest.mark.parametrize('reliability', ['best_effort', 'reliable'])

@@ -19,8 +19,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from ros_helpers import (STILL_ROBOT_MODEL_TOLERANCE, FakeRobot, ramp_trajectory,
-                         trajectory_msg, wait_for)
+from ros_helpers import (FAKE_ROBOT_COMMAND_TIMEOUT, STILL_ROBOT_MODEL_TOLERANCE, FakeRobot,
+                         ramp_trajectory, trajectory_msg, wait_for)
 from ff_compensator.compensator import compensate
 from ff_compensator.node import TAUGHT_QOS, CompensatorNode
 from ff_compensator.pole_selection import select_pole_for_trajectory
@@ -31,6 +31,7 @@ STREAM_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 def _setup(graph, **params):
     params.setdefault('model_tolerance', STILL_ROBOT_MODEL_TOLERANCE)   # the robot rests
+    params.setdefault('robot_command_timeout', FAKE_ROBOT_COMMAND_TIMEOUT)
     overrides = [Parameter('start_delay', value=0.05), Parameter('wait_for_subscribers', value=1)]
     overrides += [Parameter(k, value=v) for k, v in params.items()]
     comp = graph.add(CompensatorNode(context=graph.context, parameter_overrides=overrides))
@@ -95,6 +96,10 @@ def test_streams_every_sample_equal_to_compensate(graph):
     ('start_delay', 1e9, r'start_delay must be a finite number >= 0 and <= 60 s'),
     ('feedback_wait', 3600.0, r'feedback_wait must be a finite number >= 0 and <= 60 s'),
     ('model_tolerance', float('nan'), r'model_tolerance must be a finite number'),
+    ('robot_command_timeout', 0.01, (r'robot_command_timeout 0\.01 s is below stall_budget '
+                                     r'0\.02 s: a stall the robot gives up on would not be')),
+    ('robot_command_timeout', -1.0, (r'robot_command_timeout must be a finite number >= 0 '
+                                     r'and <= 60 s, got -1\.0')),
 ])
 def test_invalid_parameters_rejected_with_reason(graph, name, value, reason):
     comp = graph.add(CompensatorNode(context=graph.context))

@@ -285,7 +285,8 @@ def test_recorded_taught_data_drives_a_fresh_compensator_and_servo(graph, demo_b
     comp = graph.add(CompensatorNode(context=graph.context, parameter_overrides=[
         Parameter('wait_for_subscribers', value=1), Parameter('start_delay', value=0.2),
         Parameter('feedback_timeout', value=1.0), Parameter('path_tolerance', value=[0.0]),
-        Parameter('model_tolerance', value=-1.0)]))
+        Parameter('model_tolerance', value=-1.0),
+        Parameter('robot_command_timeout', value=2.0)]))      # the servo's command_timeout
     # The stand-in robot rests where the recorded run started (the compensator refuses
     # a trajectory that does not start where the robot is).
     graph.add(ServoSimNode(context=graph.context, parameter_overrides=[

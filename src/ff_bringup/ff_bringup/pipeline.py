@@ -261,13 +261,17 @@ def _specs(bag: Path, compensator: Mapping[str, Any] | None, servo: Mapping[str,
     Subscribers first: the servo and the recorder, then the compensator (which waits for
     both to match its command stream), then the planner that triggers the run.
     """
+    drive = {'mode': 'lockstep', **_robot_at_start(planner), **(servo or {})}
     return [
-        NodeSpec('servo_sim', 'servo_sim', 'node',
-                 {'mode': 'lockstep', **_robot_at_start(planner), **(servo or {})}),
+        NodeSpec('servo_sim', 'servo_sim', 'node', drive),
         NodeSpec('recorder', 'ff_bringup', 'record', {'output': str(bag)}),
+        # The compensator knows when the drive gives a motion up: a longer stall ends the
+        # run holding (robot_command_timeout), a shorter one is ridden out.
         NodeSpec('ff_compensator', 'ff_compensator', 'node',
                  {'wait_for_subscribers': 2, 'start_delay': 0.5,
-                  'feedback_timeout': SIM_FEEDBACK_TIMEOUT, **(compensator or {})}),
+                  'feedback_timeout': SIM_FEEDBACK_TIMEOUT,
+                  'robot_command_timeout': float(drive.get('command_timeout', 0.1)),
+                  **(compensator or {})}),
         NodeSpec('trajectory_planner', 'trajectory_planner', 'node', dict(planner or {})),
     ]
 
@@ -504,9 +508,10 @@ def cell_specs(bag: str | Path = '', *, use_sim: bool = True, command_source: st
     if use_sim:
         at = dict(robot) if robot is not None else _robot_at_start(None)
         mode = 'lockstep' if command_source == 'stream' else 'wall_clock'
-        specs.append(NodeSpec('servo_sim', 'servo_sim', 'node', {
-            'command_source': command_source, 'mode': mode, **at, **(servo or {})}))
+        drive = {'command_source': command_source, 'mode': mode, **at, **(servo or {})}
+        specs.append(NodeSpec('servo_sim', 'servo_sim', 'node', drive))
         wiring = {'feedback_timeout': SIM_FEEDBACK_TIMEOUT,
+                  'robot_command_timeout': float(drive.get('command_timeout', 0.1)),
                   **_cell_wiring(command_source, list(at['joint_names']))}
     if record:
         topics = [*DEFAULT_TOPICS, ACCEPTED_TOPIC, FORWARD_COMMANDS]

@@ -47,4 +47,5 @@
     model_tolerance: 0.0          # rad, largest |y - y_predicted| while streaming (the model watchdog); 0.0 = derived from the model, < 0 = off
     on_stall: shift               # -, after a stall beyond stall_budget: shift | catch_up | abort
     stall_budget: 0.02            # s, lateness that counts as a stall
+    robot_command_timeout: 0.1    # s, the robot's own command timeout: a longer stall ends the stream holding the last command (never resumed); 0.0 = the robot never gives up
     autostart: true               # -, configure and activate the lifecycle node at start-up; read-only

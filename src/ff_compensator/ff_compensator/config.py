@@ -114,6 +114,15 @@ class CompensatorConfig:
         (:mod:`ff_common.deadline`).
     stall_budget : float
         Lateness [s] that counts as a stall.
+    robot_command_timeout : float
+        How long [s] the robot waits for the next command before it gives the
+        motion up and holds (servo_sim's ``command_timeout``, 0.1 s by default;
+        a joint_trajectory_controller's ``cmd_timeout``). A stall longer than
+        this ends the stream whatever ``on_stall`` says: the rest is a hold on
+        the last command sent, so a motion the robot has given up is never
+        resumed. 0: the robot never gives up (a forward_command_controller).
+        At least ``stall_budget`` when set: a stall the robot gives up on must
+        be noticed.
     max_samples : int
         Largest accepted trajectory, in samples (default 10 min at 2 ms).
     autostart : bool
@@ -194,6 +203,7 @@ class CompensatorConfig:
     path_tolerance: tuple[float, ...] = (0.5,)
     on_stall: StallPolicy = 'shift'
     stall_budget: float = 0.02
+    robot_command_timeout: float = 0.1
     max_samples: int = 300_000
     autostart: bool = True
     objective: Objective = 'joint_rms'
@@ -384,6 +394,19 @@ def _output_problems(cfg: CompensatorConfig) -> list[str | None]:
     return out
 
 
+def _robot_timeout_problem(cfg: CompensatorConfig) -> str | None:
+    """``robot_command_timeout``: 0, or in [stall_budget, 60] s."""
+    rct = cfg.robot_command_timeout
+    found = _bounded('robot_command_timeout', rct, 0.0, MAX_FEEDBACK_WAIT, 's')
+    budget = cfg.stall_budget
+    if (found is None and isinstance(budget, (int, float)) and not isinstance(budget, bool)
+            and 0.0 < rct < budget):
+        found = (f'robot_command_timeout {rct!r} s is below stall_budget {budget!r} s: a '
+                 f'stall the robot gives up on would not be noticed (raise it to '
+                 f'stall_budget or more, or 0 for a robot that never gives up)')
+    return found
+
+
 def _cell_problems(cfg: CompensatorConfig) -> list[str | None]:
     """The feedback, limits, stall and lifecycle fields (the cell contract, DESIGN.md 3)."""
     out = [_positive(name, getattr(cfg, name)) for name in ('max_velocity', 'stall_budget')]
@@ -392,6 +415,7 @@ def _cell_problems(cfg: CompensatorConfig) -> list[str | None]:
     out.append(_bounded('max_acceleration', cfg.max_acceleration, MIN_ACCELERATION, math.inf,
                         'rad/s^2'))
     out.append(_bounded('feedback_wait', cfg.feedback_wait, 0.0, MAX_FEEDBACK_WAIT, 's'))
+    out.append(_robot_timeout_problem(cfg))
     mt = cfg.model_tolerance
     if not (isinstance(mt, (int, float)) and not isinstance(mt, bool) and math.isfinite(mt)):
         out.append(f'model_tolerance must be a finite number [rad] (0 = derived from the '

@@ -181,6 +181,9 @@ _PARAMS: dict[str, tuple[str, bool]] = {
                        False),
     'on_stall': ('after a stall beyond stall_budget: shift | catch_up | abort', False),
     'stall_budget': ('lateness that counts as a stall [s]', False),
+    'robot_command_timeout': (("the robot's own command timeout [s]: a longer stall ends the "
+                               'stream holding the last command, never resumed; 0 = the robot '
+                               'never gives up'), False),
     'max_samples': ('largest accepted trajectory [samples]', False),
     'autostart': ('configure and activate at start-up', True),
     'objective': ('what selection: optimal minimizes: joint_rms (contour_rms: offline only)',
@@ -923,14 +926,24 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         self.get_logger().warn(f'stream stalled {lateness * 1e3:.1f} ms before sample {n} '
                                f'(stall_budget {cfg.stall_budget * 1e3:g} ms): '
                                f'on_stall={cfg.on_stall}', throttle_duration_sec=1.0)
-        if cfg.on_stall == 'abort':
+        timeout = cfg.robot_command_timeout
+        if timeout > 0.0 and lateness > timeout:
+            # The robot has given the motion up and holds its last command: resuming (shift,
+            # catch_up) would restart a motion it has stopped, a stop plan would move it
+            # again. Hold where it stands.
+            self.abort(f'stall of {lateness * 1e3:.1f} ms, longer than the robot\'s '
+                       f'command timeout ({timeout * 1e3:g} ms, robot_command_timeout): the '
+                       f'robot has given the motion up; holding the last command, not '
+                       f'resumed', hold=True)
+        elif cfg.on_stall == 'abort':
             self.abort(f'stall of {lateness * 1e3:.1f} ms (on_stall: abort)')
 
-    def abort(self, cause: str) -> None:
+    def abort(self, cause: str, *, hold: bool = False) -> None:
         """End the stream with a controlled stop and an ERROR naming ``cause``.
 
         Once a stop is under way (requested, or an earlier abort) it is kept, and so
-        is its reason: a later cause is only logged.
+        is its reason: a later cause is only logged. ``hold``: the stop is a hold on
+        the last command sent (the robot already stands there).
         """
         if self.stop_plan is not None:
             self.get_logger().warn(f'while stopping: {cause}', throttle_duration_sec=1.0)
@@ -938,14 +951,16 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         if self._abort_reason != cause:     # else the executor's watchdog said it already
             self.get_logger().error(f'stream aborted, stopping: {cause}')
         self._abort_reason = cause
-        self.end_stream(f'aborted: {cause}')
+        self.end_stream(f'aborted: {cause}', hold=hold)
         self._publish_diagnostics()
 
-    def end_stream(self, reason: str, *, wait: bool = False) -> tuple[bool, str]:
+    def end_stream(self, reason: str, *, wait: bool = False,
+                   hold: bool = False) -> tuple[bool, str]:
         """Replace the rest of a running stream by a controlled stop to rest, then hold.
 
         Returns (stopping, message). With ``wait`` the call returns once the
-        stop has been streamed (or after its duration and 1 s more).
+        stop has been streamed (or after its duration and 1 s more). With ``hold``
+        the stop is a hold on the last command sent.
         """
         fwd = self._forwarded
         if fwd is not None and not fwd.finished:
@@ -963,8 +978,9 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             if self.stop_plan is not None:     # another early end got there first
                 return None
             self._tail_start = n_next
-            if n_next < 2:             # at most u[0] was sent: the robot is at rest there
-                self.stop_plan = stop_profile(self._rows[0], np.zeros(self._rows.shape[1]),
+            if n_next < 2 or hold:     # the robot is at rest on the last command sent
+                last = self._rows[max(n_next - 1, 0)]
+                self.stop_plan = stop_profile(last, np.zeros(self._rows.shape[1]),
                                               cfg.period, cfg.max_acceleration)
                 return n_next
             sent = self._rows[max(n_next - STOP_HISTORY, 0):n_next]
