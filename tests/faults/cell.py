@@ -33,6 +33,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ff_compensator.compensator import compensate
 from ff_compensator.node import TAUGHT_QOS
+from ff_bringup.pipeline import SIM_FEEDBACK_TIMEOUT
 from ff_compensator.pole_selection import select_pole_for_trajectory
 from ros_helpers import STILL_ROBOT_MODEL_TOLERANCE
 
@@ -243,9 +244,12 @@ def start_cell(launch: Callable[..., Process], probe: Probe, r0: Sequence[float]
                                           'initial_positions': [float(v) for v in r0],
                                           **drive})
     # The compensator knows when its robot gives a motion up; the FakeRobot never does.
+    # A servo process gets the simulated cell's feedback_timeout (SIM_FEEDBACK_TIMEOUT,
+    # 0.5 s): its Python broadcast pauses past 0.1 s on a busy machine.
     patience = ({'feedback_timeout': FAKE_ROBOT_FEEDBACK_TIMEOUT,
                  'model_tolerance': STILL_ROBOT_MODEL_TOLERANCE, 'robot_command_timeout': 0.0}
-                if r0 is None else {'robot_command_timeout': drive['command_timeout']})
+                if r0 is None else {'feedback_timeout': SIM_FEEDBACK_TIMEOUT,
+                                    'robot_command_timeout': drive['command_timeout']})
     comp = launch('ff_compensator', {'start_delay': 0.1,
                                      'wait_for_subscribers': 1 if r0 is None else 2,
                                      **patience, **(compensator or {})})

@@ -1,8 +1,8 @@
 """Losing a peer mid-stream (issue 9): the servo, the compensator, or just the feedback.
 
 * SIGKILL of the servo: the compensator's watchdog sees its feedback go stale
-  within feedback_timeout (0.1 s), raises an ERROR on /diagnostics naming the
-  cause, and ends the stream with a controlled stop;
+  after feedback_timeout (the simulated cell's 0.5 s), raises an ERROR on
+  /diagnostics naming the cause, and ends the stream with a controlled stop;
 * SIGKILL of the compensator: the servo raises an ERROR ('commands stopped
   mid-motion') after its command_timeout (``cell.CELL_COMMAND_TIMEOUT``) and holds:
   its joint_states keep coming and settle;
@@ -104,5 +104,6 @@ def test_stale_feedback_mid_stream_stream_aborts(launch, probe):
           f'{err.message!r}')
     assert 'feedback lost' in err.message and 'stale' in err.message
     age = STALE_AGE.search(err.message)
-    assert age is not None and float(age.group(1)) > 0.3, err.message   # feedback_timeout
+    # Older than feedback_timeout (0.3 s) when judged; printed to the ms, so >= here.
+    assert age is not None and float(age.group(1)) >= 0.3, err.message
     _assert_controlled_stop(probe, t_silent, 'feedback lost')

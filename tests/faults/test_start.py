@@ -57,7 +57,7 @@ def test_start_far_from_r0_with_approach_streams_within_w_max(launch, probe):
     probe.taught.publish(trajectory_msg(r))
     final = probe.wait_status(STREAM, lambda s: s.values.get('state') in ('complete', 'stopped'),
                               60, 'the stream ended', since=t0)
-    assert final.values['state'] == 'complete', final.values
+    assert final.values['state'] == 'complete', final.values.get('stop reason', final.values)
     approach = int(final.values['approach samples'])
     rest = probe.wait_status(DRIVE, lambda s: s.values.get('state') == 'at rest', 30,
                              'the drive at rest', since=final.t)
