@@ -32,9 +32,11 @@ def _poly(coefficients: np.ndarray, t: np.ndarray, derivative: int = 0) -> np.nd
 
 
 def _min_jerk_and_sin(t: np.ndarray, derivative: int) -> np.ndarray:
-    """joint1: sin(2 pi t / 1.5); joint2: 0.8 rad rest-to-rest minimum jerk over 3 s."""
+    """joint1: (1 - cos(2 pi t / 1.5)) / 2; joint2: 0.8 rad rest-to-rest minimum jerk over
+    3 s. Both at rest at t = 0 and t = 3 s (a trajectory ends at rest)."""
     w = 2 * np.pi / 1.5
-    sin = [np.sin(w * t), w * np.cos(w * t), -w * w * np.sin(w * t)][derivative]
+    sin = [0.5 * (1 - np.cos(w * t)), 0.5 * w * np.sin(w * t),
+           0.5 * w * w * np.cos(w * t)][derivative]
     x = t / 3.0
     mj = [10 * x**3 - 15 * x**4 + 6 * x**5, (30 * x**2 - 60 * x**3 + 30 * x**4) / 3.0,
           (60 * x - 180 * x**2 + 120 * x**3) / 9.0][derivative]
@@ -108,6 +110,7 @@ def test_on_grid_knots_and_endpoints_are_hit_exactly():
     steps = np.array([3, 7, 2, 11, 5, 9])  # knots at whole multiples of T, with gaps
     times = T * np.concatenate([[0], np.cumsum(steps)])
     p, v, a = (rng.standard_normal((times.size, 2)) for _ in range(3))
+    v[-1] = 0.0                                      # a trajectory ends at rest
     samples = np.concatenate([[0], np.cumsum(steps)])
     for kwargs, method in (({}, 'linear'), ({'velocities': v}, 'cubic'),
                            ({'velocities': v, 'accelerations': a}, 'quintic')):
@@ -120,12 +123,11 @@ def test_on_grid_knots_and_endpoints_are_hit_exactly():
 def test_result_ends_on_the_last_knot_rounded_down():
     times = KNOTS + 0.25
     p = np.column_stack([KNOTS, -KNOTS])
-    taught = from_arrays(NAMES, times, p, T, velocities=np.ones_like(p) * [1.0, -1.0],
-                         accelerations=np.zeros_like(p))
+    taught = from_arrays(NAMES, times, p, T)
     assert taught.t_start == 0.25
     assert taught.n_samples == int(np.floor((KNOTS[-1]) / T)) + 1
     np.testing.assert_array_equal(taught.positions[0], p[0])
-    # p(t) = +-(t - 0.25) is a quintic with these derivatives: reproduced to rounding
+    # p(t) = +-(t - 0.25) is linear: reproduced to rounding
     np.testing.assert_allclose(taught.positions[:, 0], taught.times - 0.25, rtol=0, atol=1e-14)
     assert resample(KNOTS, p, [KNOTS[-1], 2.0])[0].tolist() == [p[-1].tolist()] * 2
 
@@ -133,7 +135,7 @@ def test_result_ends_on_the_last_knot_rounded_down():
 def _message(times, p, v=None, a=None):
     points = [SimpleNamespace(
         positions=list(p[i]), velocities=[] if v is None else list(v[i]),
-        accelerations=[] if a is None else list(a[i]),
+        accelerations=[] if a is None else list(a[i]), effort=[],
         time_from_start=SimpleNamespace(sec=int(t), nanosec=round((t - int(t)) * 1e9)))
         for i, t in enumerate(times)]
     return SimpleNamespace(joint_names=list(NAMES), points=points)
@@ -145,6 +147,8 @@ def test_interpolation_field_from_messages_and_bytes(fields, method):
     times = np.round(KNOTS, 9)
     p = np.column_stack([np.sin(times), np.cos(times)])
     v = np.column_stack([np.cos(times), -np.sin(times)]) if 'v' in fields else None
+    if v is not None:
+        v[-1] = 0.0                                  # a trajectory ends at rest
     a = -p if 'a' in fields else None
     taught = from_joint_trajectory(_message(times, p, v, a), T)
     assert taught.interpolation == method and taught.resampled
@@ -158,6 +162,7 @@ def test_interpolation_field_from_messages_and_bytes(fields, method):
 def test_on_grid_trajectory_is_used_as_it_is():
     rng = np.random.default_rng(11)
     p, v, a = (rng.standard_normal((50, 2)) for _ in range(3))
+    v[-1] = 0.0
     times = 0.5 + T * np.arange(50)
     taught = from_arrays(NAMES, times, p, T, velocities=v, accelerations=a)
     assert taught.interpolation == 'none' and not taught.resampled
@@ -168,6 +173,7 @@ def test_on_grid_trajectory_is_used_as_it_is():
 def test_expected_joints_reorder_velocities_and_accelerations():
     c = np.array([[0.3, -1.2], [1.1, 0.4], [-2.0, 3.0], [0.7, -5.0], [1.5, 2.5], [-0.9, 1.2]])
     derivs = [_poly(c, KNOTS, d) for d in range(3)]
+    derivs[1][-1] = 0.0
     straight = from_arrays(NAMES, KNOTS, derivs[0], T, velocities=derivs[1],
                            accelerations=derivs[2])
     swapped = from_arrays(NAMES[::-1], KNOTS, derivs[0][:, ::-1], T,
@@ -175,6 +181,42 @@ def test_expected_joints_reorder_velocities_and_accelerations():
                           expected_joints=NAMES)
     assert swapped.joint_names == NAMES
     np.testing.assert_array_equal(swapped.positions, straight.positions)
+
+
+def test_effort_is_refused_from_messages_and_bytes():
+    """A position stream commands no effort: a trajectory carrying it is refused, not
+    silently stripped of it (issue 18, item 10)."""
+    times = np.round(KNOTS, 9)
+    p = np.column_stack([np.sin(times), np.cos(times)])
+    msg = _message(times, p)
+    for pt in msg.points:
+        pt.effort = [1.0, 2.0]
+    with pytest.raises(TrajectoryError, match=r'^points\[0\]\.effort has 2 values: a position '
+                                              r'stream does not command effort'):
+        from_joint_trajectory(msg, T)
+    data = encode_joint_trajectory(NAMES, p, np.round(times * 1e9).astype(np.int64),
+                                   effort=np.ones_like(p))
+    with pytest.raises(TrajectoryError, match=r'points\[0\]\.effort has 2 values'):
+        from_cdr(data, T)
+
+
+def test_a_last_point_still_moving_is_refused_from_messages_and_bytes():
+    """A last point at 0.5 rad/s ended in an 8.7 mrad single-sample step of the command; a
+    joint_trajectory_controller refuses it once allow_nonzero_velocity_at_trajectory_end
+    is false (Jazzy deprecates true)."""
+    times = np.round(KNOTS, 9)
+    p = np.column_stack([times, -times])
+    v = np.zeros_like(p)
+    v[-1, 1] = 0.5
+    with pytest.raises(TrajectoryError, match=r'^points\[5\]\.velocities\[1\] \(joint2\) is '
+                                              r'0\.5 rad/s: a trajectory must end at rest'):
+        from_joint_trajectory(_message(times, p, v), T)
+    data = encode_joint_trajectory(NAMES, p, np.round(times * 1e9).astype(np.int64),
+                                   velocities=v)
+    with pytest.raises(TrajectoryError, match=r'points\[5\]\.velocities\[1\] \(joint2\)'):
+        from_cdr(data, T)
+    v[-1, 1] = 1e-12                                 # at rest within rounding
+    assert from_joint_trajectory(_message(times, p, v), T).interpolation == 'cubic'
 
 
 def test_errors():

@@ -124,7 +124,9 @@ def _cell(graph, *, follow: bool = True, **params: Any) -> Cell:
                               '/ff_compensator/follow_joint_trajectory')
         cell.client = client
         wait_for(lambda: client.server_is_ready(), what='the action server (second client)')
-    wait_for(lambda: comp.controller_pub.get_subscription_count() >= 1, what='commands matched')
+    if comp.controller_pub is not None:
+        wait_for(lambda: comp.controller_pub.get_subscription_count() >= 1,
+                 what='commands matched')
     return cell
 
 
@@ -291,6 +293,22 @@ def test_invalid_goals_get_their_error_code(graph, mutate, code, text):
     assert text in got.result.error_string
     assert not cell.commands                     # nothing was streamed
     assert cell.comp.prepared is None
+
+
+def test_a_joint_the_robot_never_names_is_invalid_joints(graph):
+    """A goal naming a joint that joint_states never names is the joints' fault, refused
+    with INVALID_JOINTS after feedback_wait (issue 18, item 10: it was INVALID_GOAL)."""
+    from action_msgs.msg import GoalStatus
+
+    cell = _cell(graph, feedback_wait=0.3, command_topic='', command_joints=[])
+    goal = sparse_goal()
+    goal.trajectory.joint_names[0] = 'elbow'
+    got = _send(cell, goal)
+    assert got.status == GoalStatus.STATUS_ABORTED
+    assert got.result.error_code == Result.INVALID_JOINTS, got.result.error_string
+    assert ("joint_states has no position for ['elbow'] (joints heard: ['joint1', 'joint2']) "
+            'after feedback_wait 0.3 s') in got.result.error_string
+    assert not cell.commands
 
 
 def test_joint_trajectory_topic_takes_a_default_qos_publisher(graph):

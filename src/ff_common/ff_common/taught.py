@@ -265,10 +265,11 @@ def from_joint_trajectory(msg: Any, period: float, *, expected_joints: Sequence[
     assert positions is not None
     velocities = _point_field(points, 'velocities', len(names), optional=True)
     accelerations = _point_field(points, 'accelerations', len(names), optional=True)
+    effort = _point_field(points, 'effort', len(names), optional=True)
     times = np.array([_duration_s(pt.time_from_start) for pt in points])
     return from_arrays(names, times, positions, period, velocities=velocities,
-                       accelerations=accelerations, expected_joints=expected_joints,
-                       max_samples=max_samples)
+                       accelerations=accelerations, effort=effort,
+                       expected_joints=expected_joints, max_samples=max_samples)
 
 
 def _check_finite_field(field: str, values: NDArray[np.float64] | None,
@@ -285,6 +286,7 @@ def _check_finite_field(field: str, values: NDArray[np.float64] | None,
 def from_arrays(joint_names: Sequence[str], times: npt.ArrayLike, positions: npt.ArrayLike,
                 period: float, *, velocities: npt.ArrayLike | None = None,
                 accelerations: npt.ArrayLike | None = None,
+                effort: npt.ArrayLike | None = None,
                 expected_joints: Sequence[str] = (),
                 max_samples: int | None = None) -> TaughtData:
     """:func:`from_joint_trajectory` for a trajectory already held as arrays.
@@ -294,6 +296,13 @@ def from_arrays(joint_names: Sequence[str], times: npt.ArrayLike, positions: npt
     latter two may be None: not given). Same checks, same errors, same grid,
     same interpolation; velocities or accelerations of another shape than
     ``positions`` are a :class:`TrajectoryError` too.
+
+    Two rules of a position stream, as a joint_trajectory_controller with
+    position command interfaces applies them: ``effort`` [N m] must be empty in
+    every point (nothing would command it; ignoring it would be silent), and the
+    last point's velocities, where given, must be 0 (a trajectory ends at rest:
+    ``allow_nonzero_velocity_at_trajectory_end`` false, Jazzy's coming default;
+    a last point still moving ended in a single-sample step of the command).
     """
     names = tuple(joint_names)
     _check_names(names, expected_joints)
@@ -308,6 +317,7 @@ def from_arrays(joint_names: Sequence[str], times: npt.ArrayLike, positions: npt
     acc = _optional_field('accelerations', accelerations, pos.shape)
     for field, values in (('positions', pos), ('velocities', vel), ('accelerations', acc)):
         _check_finite_field(field, values, names)
+    _check_position_stream(names, effort, vel)
     steps = np.diff(t)
     if np.any(steps <= 0):
         i = int(np.argmax(steps <= 0)) + 1
@@ -321,6 +331,29 @@ def from_arrays(joint_names: Sequence[str], times: npt.ArrayLike, positions: npt
         acc = None if acc is None else acc[:, cols]
         names = tuple(expected_joints)
     return _on_grid(names, t, pos, float(period), max_samples, vel, acc)
+
+
+#: Largest |velocity| [rad/s] of the last point that counts as at rest.
+END_VELOCITY_TOLERANCE = 1e-9
+
+
+def _check_position_stream(names: tuple[str, ...], effort: npt.ArrayLike | None,
+                           velocities: NDArray[np.float64] | None) -> None:
+    """No effort, and at rest at the last point (:func:`from_arrays`)."""
+    if effort is not None:
+        eff = np.asarray(effort, dtype=float)
+        if eff.size:         # then every point has it (else the size check said so)
+            msg_ = (f'points[0].effort has {eff.shape[1]} values: a position stream does '
+                    f'not command effort; leave effort empty in every point')
+            raise TrajectoryError(msg_)
+    if velocities is not None and velocities.shape[0]:
+        last = velocities[-1]
+        moving = np.flatnonzero(np.abs(last) > END_VELOCITY_TOLERANCE)
+        if moving.size:
+            i, j = velocities.shape[0] - 1, int(moving[0])
+            msg_ = (f'points[{i}].velocities[{j}] ({names[j]}) is {float(last[j])!r} rad/s: '
+                    f'a trajectory must end at rest (velocities 0 at the last point)')
+            raise TrajectoryError(msg_)
 
 
 def _optional_field(field: str, values: npt.ArrayLike | None,
@@ -516,4 +549,5 @@ def from_cdr(data: bytes | memoryview, period: float, *, expected_joints: Sequen
                        velocities=decoded.velocities if decoded.velocities.size else None,
                        accelerations=(decoded.accelerations if decoded.accelerations.size
                                       else None),
+                       effort=decoded.effort if decoded.effort.size else None,
                        expected_joints=expected_joints, max_samples=max_samples)

@@ -99,7 +99,7 @@ from .downstream_node import LEAD, Downstream, Forwarded
 from .action_node import (ABORTED, CANCELED, SUCCEEDED, GoalRun, Request, Run, cdr_request,
                           check_joints, goal_request)
 from .feedback import FeedbackError, JointFeedback, path_violation
-from .goal import (CODE_NAMES, GOAL_TOLERANCE_VIOLATED, INVALID_GOAL,
+from .goal import (CODE_NAMES, GOAL_TOLERANCE_VIOLATED, INVALID_GOAL, INVALID_JOINTS,
                    PATH_TOLERANCE_VIOLATED, SUCCESSFUL, GoalError, command_order,
                    goal_error, merge_tolerances, start_delay)
 from .model_watch import ModelWatch, window_samples
@@ -520,6 +520,13 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                 default_goal_time=cfg.goal_time, path=request.path_tolerance,
                 goal=request.goal_tolerance, goal_time=request.goal_time)
             self._await_feedback(names, cfg.feedback_wait)
+            missing = self.feedback.unknown(list(names))
+            if missing:      # the robot has no such joint (or no robot): the joints' fault
+                heard = sorted(self.feedback.joints)
+                raise GoalError(INVALID_JOINTS, (
+                    f'joint_states has no position for {missing} (joints heard: '
+                    f'{heard if heard else "none yet"}) after feedback_wait '
+                    f'{cfg.feedback_wait:g} s'))
             start = self.feedback.positions(names, time.monotonic())
             prep = prepare(taught, cfg, start=start)
             model = _model_watch(prep, names, start)
