@@ -311,6 +311,32 @@ def test_a_joint_the_robot_never_names_is_invalid_joints(graph):
     assert not cell.commands
 
 
+@pytest.mark.parametrize('joints', [list(CONTROLLER[::-1]), list(CONTROLLER)])
+def test_command_joints_are_checked_against_the_controller_joints(graph, joints):
+    """A ros2_control controller says its joint order in its ``joints`` parameter, on the
+    node that owns the command topic: command_joints in another order is refused before
+    the first command, INVALID_JOINTS naming both (issue 18); the same order streams."""
+    from action_msgs.msg import GoalStatus
+    from rclpy.parameter import Parameter as RclpyParameter
+
+    controller = graph.node('forward_position_controller')
+    controller.declare_parameter('joints', joints)
+    assert controller.get_parameter('joints').type_ == RclpyParameter.Type.STRING_ARRAY
+    cell = _cell(graph)
+    client = cell.comp.controller_joints._client
+    wait_for(client.service_is_ready, what="the controller's get_parameters")
+    got = _send(cell, sparse_goal())
+    if joints == list(CONTROLLER):
+        assert got.result.error_code == Result.SUCCESSFUL, got.result.error_string
+        return
+    assert got.status == GoalStatus.STATUS_ABORTED
+    assert got.result.error_code == Result.INVALID_JOINTS, got.result.error_string
+    assert ("command_joints ['joint1', 'joint2'] are not /forward_position_controller's "
+            "joints ['joint2', 'joint1'] (the same joints in another order)"
+            in got.result.error_string)
+    assert not cell.commands
+
+
 def test_joint_trajectory_topic_takes_a_default_qos_publisher(graph):
     """``~/joint_trajectory`` is volatile: a plain publisher (the rclpy default) reaches it."""
     cell = _cell(graph)

@@ -102,6 +102,7 @@ from .feedback import FeedbackError, JointFeedback, path_violation
 from .goal import (CODE_NAMES, GOAL_TOLERANCE_VIOLATED, INVALID_GOAL, INVALID_JOINTS,
                    PATH_TOLERANCE_VIOLATED, SUCCESSFUL, GoalError, command_order,
                    goal_error, merge_tolerances, start_delay)
+from .controller_joints import ControllerJoints
 from .model_watch import ModelWatch, window_samples
 from .prepare import Prepared, format_summary, prepare, summary_rows
 from .stopping import StopPlan, plan_stop, stop_profile
@@ -279,6 +280,9 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         # The topic that commands the robot: the controller's when there is one. The
         # stream waits for its subscribers and ends when the last one is gone.
         self.robot_pub = self.controller_pub or self.command_pub
+        # Where the controller says its joint order (a ros2_control controller's
+        # ``joints``), command_joints is checked against it before the first command.
+        self.controller_joints = ControllerJoints(self, topic) if topic else None
         self.downstream = (Downstream(self, self.cfg.controller_action)
                            if self.cfg.output == 'trajectory' else None)
         self.accepted_pub = self.create_publisher(JointTrajectory, '~/accepted', TAUGHT_QOS)
@@ -515,6 +519,10 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             taught = request.build(cfg)
             names = taught.joint_names
             order = command_order(cfg.command_joints, names) if cfg.command_joints else None
+            if self.controller_joints is not None and cfg.command_joints:
+                problem = self.controller_joints.check(cfg.command_joints)
+                if problem:
+                    raise GoalError(INVALID_JOINTS, problem)
             tolerances = merge_tolerances(
                 names, default_path=cfg.path_tolerance, default_goal=cfg.goal_tolerance,
                 default_goal_time=cfg.goal_time, path=request.path_tolerance,
