@@ -110,6 +110,22 @@ def test_invalid_parameters_rejected_with_reason(graph, name, value, reason):
     assert comp.cfg == before
 
 
+def test_an_atomic_set_is_applied_all_or_nothing(graph):
+    """set_parameters applies each parameter on its own (ROS's rule); an atomic set whose
+    combination is invalid changes nothing, and a valid one changes both."""
+    comp = graph.add(CompensatorNode(context=graph.context))
+    before = comp.cfg
+    result = comp.set_parameters_atomically([Parameter('stall_budget', value=0.5),
+                                             Parameter('robot_command_timeout', value=0.2)])
+    assert not result.successful
+    assert 'robot_command_timeout 0.2 s is below stall_budget 0.5 s' in result.reason
+    assert comp.cfg == before
+    assert comp.set_parameters_atomically([Parameter('stall_budget', value=0.5),
+                                           Parameter('robot_command_timeout', value=0.5)]
+                                          ).successful
+    assert (comp.cfg.stall_budget, comp.cfg.robot_command_timeout) == (0.5, 0.5)
+
+
 def test_contour_objective_is_refused_by_the_node_naming_why(graph):
     """objective: contour_rms needs the arm's kinematics: the node refuses it at once
     rather than every trajectory later (selection: optimal takes joint_rms)."""
