@@ -72,7 +72,25 @@ def fresh_domain_env(base: Mapping[str, str] | None = None) -> dict[str, str]:
     if not env.get('ROS_DOMAIN_ID'):
         env['ROS_DOMAIN_ID'] = str(random.SystemRandom().randint(102, 200))
     env['PYTHONUNBUFFERED'] = '1'
+    env.update(localhost_profile(env))
     return env
+
+
+def localhost_profile(env: Mapping[str, str] | None = None) -> dict[str, str]:
+    """The variables that give Fast DDS ff_bringup's loopback-only profile
+    (share/ff_bringup/dds/fastdds_localhost.xml, docs/pipeline.md "Localhost by default"):
+    none unless ``env``'s (default os.environ) discovery range is LOCALHOST, without
+    ROS_STATIC_PEERS (other hosts), and ``env`` names no profile of its own. Fast DDS 2.x
+    (Jazzy) reads the first variable, 3.x the second."""
+    env = os.environ if env is None else env
+    names = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+    if (env.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'LOCALHOST' or env.get('ROS_STATIC_PEERS')
+            or any(env.get(n) for n in names)):
+        return {}
+    from ament_index_python.packages import get_package_share_directory
+
+    path = Path(get_package_share_directory('ff_bringup')) / 'dds' / 'fastdds_localhost.xml'
+    return dict.fromkeys(names, str(path))
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,9 @@ Arguments: ``use_sim`` (true), ``command_source`` (forward | trajectory |
 stream; with use_sim), ``record`` (true), ``bag`` (the recorder's output;
 '' = bags/run_<UTC time>), ``compensator_params`` and ``servo_params``
 (YAML files; '' = the installed share/<package>/config/<package>.yaml).
+
+With ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and no Fast DDS profile set, the
+nodes get share/ff_bringup/dds/fastdds_localhost.xml: loopback-only sockets.
 """
 
 from ament_index_python.packages import get_package_share_directory
@@ -19,7 +22,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from ff_bringup.pipeline import COMMAND_SOURCES, cell_specs
+from ff_bringup.pipeline import COMMAND_SOURCES, cell_specs, localhost_profile
 
 ARGUMENTS = {
     'use_sim': ('true', 'start servo_sim as the drives (false: a real cell\'s controllers)'),
@@ -49,9 +52,11 @@ def _nodes(context):
     specs = cell_specs(arg['bag'], use_sim=_flag(arg['use_sim'], 'use_sim'),
                        command_source=arg['command_source'],
                        record=_flag(arg['record'], 'record'))
+    # Loopback-only sockets under LOCALHOST unless a Fast DDS profile is set (docs/pipeline.md).
+    env = localhost_profile(getattr(context, 'environment', None)) or None
     return [Node(package=spec.package, executable=spec.executable, name=spec.name,
                  parameters=[files[spec.name], dict(spec.params)] if spec.name in files
-                 else [dict(spec.params)], output='screen')
+                 else [dict(spec.params)], additional_env=env, output='screen')
             for spec in specs]
 
 
