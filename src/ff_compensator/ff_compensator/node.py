@@ -244,6 +244,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             DiagnosticStatus.OK, 'waiting for taught_data', [])
         self._abort_reason = ''
         self._pending_abort = ''
+        self._refusal = ''                    # why the prepared trajectory was not launched
         self._feedback_grace_until = 0.0
         self._rival_checked = 0.0
         self._state_received = -1e18          # receive time of the last joint_states [s]
@@ -552,7 +553,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         with self._lock:
             self.prepared, self._run = prep, run
             self._selection_status = _selection_status(prep)
-            self._abort_reason = ''
+            self._abort_reason = self._refusal = ''
         self.get_logger().info(format_summary(summary_rows(prep)))
         if not prep.within_limit:
             self.get_logger().warn('the exact check predicts saturation: simulated peak |w| '
@@ -591,9 +592,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         if cfg.start == 'on_taught_data' or goal is not None:
             ok, message = self.start_stream()
             if not ok:
-                self.get_logger().error(f'not streaming: {message}')
-                if goal is not None:
-                    self._finish_goal(goal, ABORTED, INVALID_GOAL, message)
+                self._not_streaming(message, goal)
         self._publish_accepted(run)
 
     def _publish_accepted(self, run: Run) -> None:
@@ -772,10 +771,17 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             if self.prepared is not None:
                 ok, message = self._launch(self.prepared)
                 if not ok:
-                    self.get_logger().error(f'not streaming: {message}')
                     run = self._run
-                    if run is not None and run.request.goal is not None:
-                        self._finish_goal(run.request.goal, ABORTED, INVALID_GOAL, message)
+                    self._not_streaming(message, run.request.goal if run is not None else None)
+
+    def _not_streaming(self, message: str, goal: GoalRun | None) -> None:
+        """A prepared trajectory that was not launched: the log, an ERROR on /diagnostics
+        (the stream status says so until the next trajectory), and its goal's result."""
+        self.get_logger().error(f'not streaming: {message}')
+        self._refusal = message
+        self._publish_diagnostics()
+        if goal is not None:
+            self._finish_goal(goal, ABORTED, INVALID_GOAL, message)
 
     def _launch(self, prep: Prepared) -> tuple[bool, str]:
         """Check the start state once more, then start the deadline thread."""
@@ -807,6 +813,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         with self._lock:
             self._rows, self._tail_start = prep.commands, prep.commands.shape[0]
             self.stop_plan, self._abort_reason, self._pending_abort = None, '', ''
+            self._refusal = ''
             self._stream_prep = prep
             streamer = DeadlineStreamer(cfg.period, prep.commands.shape[0],
                                         self._publisher(run), on_done=self._on_stream_done,
@@ -1029,6 +1036,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         fwd = Forwarded(prep.taught.joint_names, prep.commands, prep.config.period)
         with self._lock:
             self._stream_prep, self.stop_plan, self._abort_reason = prep, None, ''
+            self._refusal = ''
             self._rows, self._tail_start = prep.commands, prep.commands.shape[0]
             self._forwarded, self.streamer = fwd, None
         timer: list[Timer] = []
@@ -1207,10 +1215,14 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
 
     def _publish_diagnostics(self) -> None:
         self._publish_status(*self._selection_status)
-        rows = self.stream_rows()
+        # Who else commands the robot, as this node sees the graph now: a cell (or a test)
+        # can tell that two compensators see each other before it sends a trajectory.
+        rows = [*self.stream_rows(), ('other commanders', self.other_commanders() or 'none')]
         stats = self.streamer.stats if self.streamer is not None else None
         if self._abort_reason:
             level, message = DiagnosticStatus.ERROR, f'aborted: {self._abort_reason}'
+        elif self._refusal:
+            level, message = DiagnosticStatus.ERROR, f'not streaming: {self._refusal}'
         elif stats is not None and (stats.late or stats.stalls):
             level, message = DiagnosticStatus.WARN, rows[0][1]
         else:
