@@ -215,7 +215,7 @@ def test_a_last_point_still_moving_is_refused_from_messages_and_bytes():
                                    velocities=v)
     with pytest.raises(TrajectoryError, match=r'points\[5\]\.velocities\[1\] \(joint2\)'):
         from_cdr(data, T)
-    v[-1, 1] = 1e-12                                 # at rest within rounding
+    v[-1, 1] = 5e-4                                  # at rest: below a drive's rest speed
     assert from_joint_trajectory(_message(times, p, v), T).interpolation == 'cubic'
 
 

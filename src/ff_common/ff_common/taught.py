@@ -333,8 +333,11 @@ def from_arrays(joint_names: Sequence[str], times: npt.ArrayLike, positions: npt
     return _on_grid(names, t, pos, float(period), max_samples, vel, acc)
 
 
-#: Largest |velocity| [rad/s] of the last point that counts as at rest.
-END_VELOCITY_TOLERANCE = 1e-9
+#: Largest |velocity| [rad/s] of the last point that counts as at rest: the rest speed of
+#: a drive (servo_sim's REST_VELOCITY). Below it the end is a step of at most 2 urad per
+#: 2 ms sample, far below any encoder; a goal thinned from dense taught data by finite
+#: differences ends at about 2e-5 rad/s, which is rest.
+END_VELOCITY_TOLERANCE = 1e-3
 
 
 def _check_position_stream(names: tuple[str, ...], effort: npt.ArrayLike | None,
