@@ -77,4 +77,4 @@ def test_recover_cli_errors_cleanly(tmp_path, capsys):
     junk.mkdir()
     (junk / 'junk.mcap').write_bytes(b'not an mcap file at all')
     assert recover_main([str(junk)]) == 1
-    assert 'nothing recoverable' in capsys.readouterr().err
+    assert 'is not an MCAP file' in capsys.readouterr().err
