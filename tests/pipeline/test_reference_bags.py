@@ -69,7 +69,10 @@ FIGURES = (FIG8_NAME, FIG9_NAME, FIG_ERROR_NAME)
 EXACT_KEYS = ('bag', 'joint_names', 'period', 'n_samples', 'complete', 'selection',
               'discretization', 'kv', 'kp', 'p', 'w_max', 'mu', 'eta', 'dr_m', 'dr_m_joint',
               'dr_m_joint_index', 'dr_m_sample', 'dr_m_time', 'max_error', 'window',
-              'window_source', 'peak_w', 'saturated', 'notes', 'figures', 'stream')
+              'window_source', 'peak_w', 'saturated', 'notes', 'figures', 'stream',
+              'recorder_lost')
+#: EXACT_KEYS that only some bags have (a recorder that counts what it lost).
+OPTIONAL_KEYS = ('recorder_lost',)
 #: Keys computed through exp/sin/cos, scipy's matrix exponential, Newton iterations or
 #: sums over the run.
 CLOSE_KEYS = ('mu_m', 'predicted_peak', 'simulated_peak', 'rms_error', 'cartesian_rms',
@@ -206,10 +209,10 @@ def _assert_error_vs_mu(fresh: dict[str, Any], stored: dict[str, Any]) -> None:
 def _assert_report_current(stored: dict[str, Any], fresh: dict[str, Any]) -> None:
     """Every key, in the stored order, and nothing else; each by its rule."""
     assert list(fresh) == list(stored)
-    assert set(EXACT_KEYS) | set(CLOSE_KEYS) | set(NESTED_KEYS) == set(stored), \
-        'a key is not compared'
+    assert set(EXACT_KEYS) | set(CLOSE_KEYS) | set(NESTED_KEYS) \
+        == set(stored) | set(OPTIONAL_KEYS), 'a key is not compared'
     for key in EXACT_KEYS:
-        assert fresh[key] == stored[key], key
+        assert fresh.get(key) == stored.get(key), key
     for key in CLOSE_KEYS:
         if stored[key] is None:
             assert fresh[key] is None, key

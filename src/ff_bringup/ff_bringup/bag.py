@@ -18,8 +18,13 @@ Conventions of a pipeline bag:
   ``ff_pipeline.parameters`` (JSON: node name -> parameter -> value),
   ``ff_pipeline.selection`` (JSON: the compensator's last selection summary),
   ``ff_pipeline.scenario`` (the planner's scenario file, YAML text) and
-  ``ff_pipeline.recorder`` (JSON: recorder version and settings).
-* MCAP chunks are zstd-compressed.
+  ``ff_pipeline.recorder`` (JSON: recorder version and settings) and
+  ``ff_pipeline.lost`` (JSON: topic -> messages the recorder lost) and
+  ``ff_pipeline.gaps`` (JSON: topic -> [[log time [ns] of the message after a
+  gap, messages lost in it], ...]), see docs/bags.md; both absent in bags
+  recorded before the recorder counted.
+* MCAP chunks are zstd-compressed, and the bags we write carry every MCAP CRC
+  (:mod:`ff_bringup.mcap_file`, which also checks them before a bag is read).
 
 This module imports no rclpy (:func:`message_class` imports a message
 package, e.g. ``sensor_msgs.msg``, which does not load rclpy either).
@@ -55,6 +60,8 @@ CUSTOM_KEYS = {
     'selection': 'ff_pipeline.selection',
     'scenario': 'ff_pipeline.scenario',
     'recorder': 'ff_pipeline.recorder',
+    'lost': 'ff_pipeline.lost',
+    'gaps': 'ff_pipeline.gaps',
 }
 
 _INFINITE_NS = 0x7FFF_FFFF_FFFF_FFFF

@@ -10,7 +10,8 @@ publishes them is :class:`ff_bringup.replay_node.ReplayNode`; the command
 line is :mod:`ff_bringup.replay`.
 
 Timestamps are the bag's receive timestamps in ns; the recorded CDR bytes are
-kept unchanged (no deserialize/serialize round trip).
+kept unchanged (no deserialize/serialize round trip). The bag's MCAP CRCs are
+checked before anything is read, so a corrupt bag publishes nothing.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from rosbags.interfaces import Qos
 from rosbags.rosbag2 import Reader
 
 from .bag import BagError
+from .mcap_file import check_bag
 
 __all__ = ['ReplayOptions', 'BagTopic', 'BagSelection', 'load_selection', 'schedule_ns',
            'parse_remap', 'absolute_topic']
@@ -271,7 +273,8 @@ def load_selection(path: str | Path, options: ReplayOptions | None = None) -> Ba
     Raises
     ------
     BagError
-        The bag is missing, truncated or corrupt, or holds no message to replay.
+        The bag is missing, truncated or corrupt (a CRC of its MCAP file fails:
+        :func:`ff_bringup.mcap_file.check_bag`), or holds no message to replay.
     ValueError
         ``options`` names a topic (``--topics``, ``--remap``) the bag does not
         have; the message names the option.
@@ -279,6 +282,7 @@ def load_selection(path: str | Path, options: ReplayOptions | None = None) -> Ba
     path = Path(path)
     options = ReplayOptions() if options is None else options
     _check_bag_path(path)
+    check_bag(path)
     index: list[int] = []
     stamps: list[int] = []
     data: list[bytes] = []

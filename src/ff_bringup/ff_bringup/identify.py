@@ -17,7 +17,8 @@ of this pipeline) Kp comes from ``w = Kp (u - y)`` on unsaturated samples and
 Kv from the velocity loop; ``--positions-only`` uses u and y alone (ARX start,
 output-error refinement), as for a cell that records no control input.
 
-No rclpy. Errors (a missing or unreadable bag, a joint without motion, bad
+No rclpy. Errors (a missing, unreadable or corrupt bag: its CRCs and values are
+checked by :func:`ff_bringup.run_data.load_run`; a joint without motion, bad
 options) print one ``error:`` line on stderr and exit with code 2.
 """
 
@@ -53,19 +54,38 @@ class Recorded:
     control_input: Array | None
 
 
+def _grid(run: RunData) -> tuple[NDArray[np.int64], int]:
+    """Each recorded command's stream sample (:attr:`RunData.samples`: from the stamps,
+    so lost commands leave their samples empty) and the number of samples."""
+    samples = run.samples
+    return samples, int(samples.max()) + 1 if samples.size else 0
+
+
+def _commands_on_grid(run: RunData) -> Array:
+    """u on the stream's sample grid (NaN where a command is missing)."""
+    samples, size = _grid(run)
+    out = np.full((size, len(run.joint_names)), np.nan)
+    placed = samples >= 0
+    out[samples[placed]] = run.commands.position[placed]
+    return out
+
+
 def _on_commands(run: RunData, stream: Stream, column: str) -> Array:
-    """``stream``'s ``column`` on the command grid (NaN where no message answers)."""
+    """``stream``'s ``column`` on the stream's sample grid (NaN where no message answers)."""
     cmd = run.commands.stamps
-    out = np.full(run.commands.position.shape, np.nan)
+    samples, size = _grid(run)
+    out = np.full((size, len(run.joint_names)), np.nan)
     if stream.count == 0 or cmd.size == 0:
         return out
     k = np.clip(np.searchsorted(cmd, stream.stamps), 0, cmd.size - 1)
     exact = cmd[k] == stream.stamps
-    if not exact.any():   # a drive on its own clock: the nearest slot t0 + k T
-        k = np.rint((stream.stamps - cmd[0]) / (run.period * 1e9)).astype(np.int64)
-        exact = (k >= 0) & (k < cmd.size)
+    if exact.any():
+        slot = np.where(exact, samples[k], -1)
+    else:   # a drive on its own clock: the nearest slot t0 + n T
+        slot = np.rint((stream.stamps - cmd[0]) / (run.period * 1e9)).astype(np.int64)
+    ok = (slot >= 0) & (slot < size)
     values: Array = getattr(stream, column)
-    out[k[exact]] = values[exact]
+    out[slot[ok]] = values[ok]
     return out
 
 
@@ -86,6 +106,9 @@ def recorded_signals(run: RunData, joints: Sequence[int], *,
                      positions_only: bool = False) -> Recorded:
     """u, y, y' and w of the selected joints, on the longest gap-free run of samples.
 
+    The samples are the stream's (:attr:`RunData.samples`, from the stamps): commands
+    the recorder lost are gaps, never a seam that joins two runs apart in time.
+
     Raises
     ------
     BagError
@@ -95,18 +118,18 @@ def recorded_signals(run: RunData, joints: Sequence[int], *,
         raise BagError(f'bag {run.path} has {run.commands.count} commands and '
                        f'{run.states.count} joint states: nothing to identify')
     cols = list(joints)
+    u = _commands_on_grid(run)[:, cols]
     y = _on_commands(run, run.states, 'position')[:, cols]
     v = _on_commands(run, run.states, 'velocity')[:, cols]
     w = _on_commands(run, run.inputs, 'velocity')[:, cols]
     use_w = not positions_only and run.inputs.count > 0
-    ok = np.asarray(np.isfinite(y).all(axis=1), dtype=np.bool_)
+    ok = np.asarray(np.isfinite(u).all(axis=1) & np.isfinite(y).all(axis=1), dtype=np.bool_)
     if use_w:
         ok &= np.asarray(np.isfinite(w).all(axis=1), dtype=np.bool_)
     span = _longest_run(ok)
     v_span = v[span]
     use_v = not positions_only and v_span.size > 0 and bool(np.isfinite(v_span).all())
-    return Recorded(run.commands.position[span][:, cols], y[span],
-                    v_span if use_v else None, w[span] if use_w else None)
+    return Recorded(u[span], y[span], v_span if use_v else None, w[span] if use_w else None)
 
 
 def _half_width(ci: Array) -> Array:

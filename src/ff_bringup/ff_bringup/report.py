@@ -61,7 +61,8 @@ from .run_data import (RunData, RunMetrics, deceleration_window, evaluate,
                        forward_kinematics, load_run, on_grid)
 
 __all__ = ['FIG8_NAME', 'FIG9_NAME', 'FIG_ERROR_NAME', 'TEXT_NAME', 'JSON_NAME',
-           'recorded_config', 'run_pole', 'run_selection', 'report_numbers', 'format_text',
+           'recorded_config', 'run_pole', 'run_selection', 'report_numbers', 'recorder_notes',
+           'format_text',
            'fig8_curves', 'error_vs_mu', 'plot_fig8', 'plot_fig9', 'plot_error_vs_mu',
            'write_report', 'main']
 
@@ -293,7 +294,9 @@ def report_numbers(run: RunData, *, window: tuple[float, float] | None = None,
         ``window_contour_rms``, ``window_cartesian_rms`` [m], ``peak_w``
         [rad/s] (recorded), ``saturated`` (samples per joint), ``notes``;
         ``stream`` (:func:`stream_numbers`) for bags of a compensator that
-        counts its stalls; ``error_vs_mu`` (:func:`error_vs_mu`: the simulated
+        counts its stalls; ``recorder_lost`` (topic -> messages the recorder
+        lost, :func:`recorder_notes`) for bags of a recorder that counts them;
+        ``error_vs_mu`` (:func:`error_vs_mu`: the simulated
         error and peak of the implemented pipeline on a mu grid, the selections'
         poles marked) unless it cannot be computed (then a note says why).
         The Cartesian values are None when the bag has no scenario.
@@ -316,6 +319,7 @@ def report_numbers(run: RunData, *, window: tuple[float, float] | None = None,
         notes.append(f'incomplete run: {metrics.n_commands} commands and {metrics.n_states} '
                      f'joint states for {metrics.n_taught} taught samples (missing samples '
                      f'are left out of the errors)')
+    notes += list(run.notes) + recorder_notes(run)
     numbers: dict[str, Any] = {
         'bag': str(run.path),
         'joint_names': list(run.joint_names),
@@ -336,12 +340,26 @@ def report_numbers(run: RunData, *, window: tuple[float, float] | None = None,
     }
     if 'stalls' in run.stream:      # bags of a compensator that counts its stalls
         numbers['stream'] = stream_numbers(run.stream)
+    if run.recorder_lost is not None:   # bags of a recorder that counts what it lost
+        numbers['recorder_lost'] = dict(run.recorder_lost)
     try:
         numbers['error_vs_mu'] = error_vs_mu(run, cfg, w_max=metrics.w_max, mu_run=prep.mu,
                                              mu_m=mu_m)
     except ValueError as exc:       # e.g. per-joint gains that do not fit the joints
         notes.append(f'error_vs_mu: not computed ({exc})')
     return numbers
+
+
+def recorder_notes(run: RunData) -> list[str]:
+    """What the recorder lost, one note per topic that lost messages ('recorder lost
+    12 messages on /joint_states'), or one saying it lost none; [] for a bag
+    recorded before the recorder counted (no ``ff_pipeline.lost``)."""
+    lost = run.recorder_lost
+    if lost is None:
+        return []
+    lines = [f'recorder lost {n} message{"s" if n != 1 else ""} on {topic}'
+             for topic, n in sorted(lost.items()) if n]
+    return lines or [f'recorder lost no message (counted on {len(lost)} topics)']
 
 
 def stream_numbers(status: dict[str, str]) -> dict[str, Any]:

@@ -4,6 +4,17 @@
 own rosbag2 in a real cell) into a :class:`RunData`; :func:`evaluate`
 computes the tracking and Cartesian errors, peak |w| and saturated samples
 with the core's evaluation helpers. No rclpy: works without a ROS graph.
+
+Never silently wrong (issue 18):
+
+* the bag's CRCs are checked first (:func:`ff_bringup.mcap_file.check_bag`);
+* a value no valid run holds (a stamp's nanosec >= 1e9, a position that is not
+  finite or beyond :data:`MAX_ABS_VALUE`) is refused by topic, message, field
+  and value;
+* commands are placed on the taught grid by their stamps
+  (:func:`command_samples`), never by their index among the recorded ones, so
+  commands the recorder lost leave their samples out instead of shifting the
+  rest; what cannot be placed is left out, and :attr:`RunData.notes` says so.
 """
 
 from __future__ import annotations
@@ -23,11 +34,18 @@ from ff_compensator.evaluation import cartesian_error, saturated_samples, tracki
 from ff_common.taught import TrajectoryError, from_joint_trajectory
 
 from .bag import ACCEPTED_TOPIC, CUSTOM_KEYS, TYPESTORE, BagError
+from .mcap_file import check_bag
 
 __all__ = ['RunData', 'RunMetrics', 'load_run', 'evaluate', 'on_grid', 'forward_kinematics',
-           'deceleration_window', 'answers', 'stream_status', 'DIAGNOSTICS_TOPIC']
+           'deceleration_window', 'answers', 'stream_status', 'command_samples',
+           'DIAGNOSTICS_TOPIC', 'MAX_ABS_VALUE']
 
 DIAGNOSTICS_TOPIC = '/diagnostics'
+
+#: The largest |position| [rad] (and |velocity| [rad/s]) a valid run holds: 1000 rad is
+#: 159 turns of a joint, far beyond any arm, yet far below what a flipped exponent bit
+#: gives (1e227 in issue 18). A larger or non-finite position is a corrupt bag.
+MAX_ABS_VALUE = 1e3
 
 _JOINT_STATE = 'sensor_msgs/msg/JointState'
 
@@ -72,6 +90,15 @@ class RunData:
     taught_source : str
         The topic r came from: the taught data, or (a cell run, no planner)
         the compensator's accepted trajectory.
+    command_samples : ndarray of int64 or None
+        Per recorded command (stamp order), its sample number in the stream
+        (:func:`command_samples`; -1: cannot be placed); None: 0, 1, 2, ...
+    recorder_lost : dict or None
+        Messages the recorder lost, per topic (custom_data ``ff_pipeline.lost``);
+        None for a bag recorded before it counted them.
+    notes : tuple of str
+        What the reader had to assume or leave out (lost commands it could not
+        place, a count it did not have).
     """
 
     path: Path
@@ -87,6 +114,16 @@ class RunData:
     scenario_text: str | None = None
     stream: dict[str, str] = field(default_factory=dict)
     taught_source: str = '/taught_data'
+    command_samples: NDArray[np.int64] | None = None
+    recorder_lost: dict[str, int] | None = None
+    notes: tuple[str, ...] = ()
+
+    @property
+    def samples(self) -> NDArray[np.int64]:
+        """Sample number of each recorded command (-1: cannot be placed)."""
+        if self.command_samples is not None:
+            return self.command_samples
+        return np.arange(self.commands.count, dtype=np.int64)
 
     @property
     def approach_samples(self) -> int:
@@ -104,22 +141,131 @@ class RunData:
         return self.parameters.get(node, {}).get(name, default)
 
 
-def _stream(messages: list[Any], names: tuple[str, ...], topic: str) -> Stream:
+def _check_time(where: str, i: int, name: str, t: Any) -> None:
+    """A builtin_interfaces Time whose nanosec no clock gives is a corrupt bag."""
+    if not 0 <= int(t.nanosec) < 1_000_000_000:
+        raise BagError(f'{where}: message {i}: {name}.nanosec is {int(t.nanosec)} '
+                       f'(at most 999999999): the bag is corrupt')
+
+
+def _check_values(where: str, i: int, name: str, values: Any, *, nan: bool = False
+                  ) -> NDArray[np.float64]:
+    """``values`` as floats, or BagError naming the first that no valid run holds: not
+    finite (NaN allowed where ``nan``: a joint_state_broadcaster writes NaN for an
+    interface it lacks) or beyond :data:`MAX_ABS_VALUE`."""
+    arr = np.asarray(values, dtype=np.float64)
+    bad = np.isinf(arr) | (np.abs(arr) > MAX_ABS_VALUE)
+    if not nan:
+        bad |= np.isnan(arr)
+    if bad.any():
+        j = int(np.flatnonzero(bad)[0])
+        raise BagError(f'{where}: message {i}: {name}[{j}] is {float(arr[j])!r} (no valid '
+                       f'run holds a value that is not finite or beyond {MAX_ABS_VALUE:g}): '
+                       f'the bag is corrupt')
+    return arr
+
+
+def _stream(messages: list[Any], names: tuple[str, ...], where: str) -> Stream:
     n, j = len(messages), len(names)
     stamps = np.empty(n, dtype=np.int64)
     pos = np.full((n, j), np.nan)
     vel = np.full((n, j), np.nan)
     for i, msg in enumerate(messages):
+        _check_time(where, i, 'header.stamp', msg.header.stamp)
         stamps[i] = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
         order = [list(msg.name).index(name) if name in msg.name else -1 for name in names]
         if -1 in order:
-            raise BagError(f'{topic}: message {i} names {list(msg.name)}, expected {list(names)}')
+            raise BagError(f'{where}: message {i} names {list(msg.name)}, expected {list(names)}')
         if len(msg.position):
-            pos[i] = np.asarray(msg.position)[order]
+            pos[i] = _check_values(where, i, 'position', msg.position)[order]
         if len(msg.velocity):
-            vel[i] = np.asarray(msg.velocity)[order]
+            vel[i] = _check_values(where, i, 'velocity', msg.velocity, nan=True)[order]
     idx = np.argsort(stamps, kind='stable')
     return Stream(stamps[idx], pos[idx], vel[idx])
+
+
+def _check_trajectory(where: str, i: int, traj: Any) -> None:
+    """The taught data's stamps and positions, as :func:`_stream` checks a stream's."""
+    _check_time(where, i, 'header.stamp', traj.header.stamp)
+    for k, point in enumerate(traj.points):
+        _check_time(where, i, f'points[{k}].time_from_start', point.time_from_start)
+        _check_values(where, i, f'points[{k}].positions', point.positions)
+
+
+def command_samples(stamps: NDArray[np.int64], period: float, missing: int | None,
+                    lost_before: NDArray[np.int64] | None = None
+                    ) -> tuple[NDArray[np.int64], list[str]]:
+    """The sample number of each recorded command, from the recorder's gaps or the stamps.
+
+    A recorder that counts what it lost (ours) says where: ``lost_before[i]``
+    commands were lost just before command i, so command i is ``1 +
+    lost_before[i]`` samples after command i - 1. Otherwise the stamps tell: the
+    compensator stamps sample n with ``t0 + n T + s``, s the time its stalls re-timed
+    the stream by before n (0 without stalls, and always with ``on_stall:
+    catch_up``), so a step of exactly q periods is q samples (q - 1 lost), and any
+    other step is a stall: 1 sample when it is shorter than 2 T, else a stall or a
+    stall and lost commands, which only ``missing`` tells apart. With one such step
+    the lost commands that the whole steps do not account for are in it; with
+    several they could be in any, so the commands from the first on are left out
+    (-1), never guessed.
+
+    Parameters
+    ----------
+    stamps : ndarray of int64
+        The recorded commands' header stamps [ns], sorted.
+    period : float
+        T [s].
+    missing : int or None
+        Commands published between the first and the last recorded one that the
+        bag lacks (the recorder's count, or the stream's published count minus the
+        recorded one); None: not known.
+    lost_before : ndarray of int64, optional
+        Per recorded command (same order), the commands the recorder lost just
+        before it.
+
+    Returns
+    -------
+    samples : ndarray of int64
+        0 for the first recorded command; -1 where a command cannot be placed.
+    notes : list of str
+        What was assumed or left out.
+    """
+    count = int(stamps.size)
+    period_ns = round(period * 1e9)
+    samples = np.arange(count, dtype=np.int64)
+    if count < 2:
+        return samples, []
+    if lost_before is not None:
+        samples[1:] = np.cumsum(1 + np.asarray(lost_before[1:], dtype=np.int64))
+        return samples, []
+    if period_ns <= 0:
+        return samples, []
+    q, r = np.divmod(np.diff(stamps), period_ns)
+    steps = np.where(r == 0, np.maximum(q, 1), 1).astype(np.int64)
+    unclear = np.flatnonzero((r != 0) & (q >= 2))
+    extra = None if missing is None else int(missing) - int(np.sum(steps - 1))
+    notes: list[str] = []
+    cut = None
+    if extra is None and unclear.size:
+        notes.append(f'the command stamps jump by a stall at {unclear.size} places and the '
+                     f'bag does not say how many commands were published: taken as stalls, '
+                     f'no command lost there')
+    elif extra is not None and extra > 0 and unclear.size == 1 \
+            and extra <= q[unclear[0]] - 1:
+        steps[unclear[0]] += extra
+    elif extra is not None and extra > 0 and unclear.size:
+        cut = int(unclear[0]) + 1
+        notes.append(f'{extra} lost commands cannot be placed (the bag does not say where, '
+                     f'and {unclear.size} steps of the command stamps hold a stall): the '
+                     f'{count - cut} commands from {(stamps[cut] - stamps[0]) * 1e-9:.3f} s '
+                     f'on are left out')
+    elif extra is not None and extra > 0:
+        notes.append(f'{extra} commands are missing before the first or after the last '
+                     f'recorded one: the first recorded command is taken as sample 0')
+    samples[1:] = np.cumsum(steps)
+    if cut is not None:
+        samples[cut:] = -1
+    return samples, notes
 
 
 def answers(stream: Stream, commands: Stream, period: float) -> Stream:
@@ -156,40 +302,125 @@ def load_run(path: str | Path, *, taught_topic: str = '/taught_data',
         The bag is missing, truncated or corrupt, or lacks taught data.
     """
     path = Path(path)
+    check_bag(path)
     wanted: dict[str, list[Any]] = {taught_topic: [], command_topic: [], state_topic: [],
                                     input_topic: [], DIAGNOSTICS_TOPIC: [], ACCEPTED_TOPIC: []}
-    try:
-        with Reader(path) as reader:
-            counts = {c.topic: c.msgcount for c in reader.connections}
-            custom = _custom_data(path)
-            conns = [c for c in reader.connections if c.topic in wanted]
-            for conn, _, raw in reader.messages(connections=conns):
-                wanted[conn.topic].append(TYPESTORE.deserialize_cdr(raw, conn.msgtype))
-    except BagError:
-        raise
-    except Exception as exc:  # rosbags raises several types for truncated/corrupt files
-        raise BagError(f'cannot read bag {path}: {type(exc).__name__}: {exc}') from exc
+    times: dict[str, list[int]] = {command_topic: []}
+    counts, custom = _read(path, wanted, times)
     source = taught_topic if wanted[taught_topic] else ACCEPTED_TOPIC
     if not wanted[source]:
         raise BagError(f'bag {path} has no {taught_topic} message (nor {ACCEPTED_TOPIC})')
     traj = wanted[source][-1]
-    params = json.loads(custom.get(CUSTOM_KEYS['parameters'], '{}') or '{}')
+    _check_trajectory(f'bag {path}: {source}', len(wanted[source]) - 1, traj)
+    params = _custom_json(path, custom, 'parameters')
     period = float(params.get('ff_compensator', {}).get('period', 0.0)) or _grid_period(traj)
     try:
         taught = from_joint_trajectory(traj, period)
     except TrajectoryError as exc:
         raise BagError(f'bag {path}: {source} is invalid: {exc}') from exc
     names = taught.joint_names
-    commands = _stream(wanted[command_topic], names, command_topic)
+    commands = _stream(wanted[command_topic], names, f'bag {path}: {command_topic}')
+    stream = stream_status(wanted[DIAGNOSTICS_TOPIC])
+    lost = _recorder_lost(path, custom)
+    samples, notes = command_samples(
+        commands.stamps, period, _missing_commands(lost, stream, command_topic, commands.count),
+        _lost_before(path, custom, command_topic, times[command_topic], wanted[command_topic]))
     return RunData(
         path=path, joint_names=names, period=period, taught=taught.positions,
         commands=commands,
-        states=answers(_stream(wanted[state_topic], names, state_topic), commands, period),
-        inputs=answers(_stream(wanted[input_topic], names, input_topic), commands, period),
+        states=answers(_stream(wanted[state_topic], names, f'bag {path}: {state_topic}'),
+                       commands, period),
+        inputs=answers(_stream(wanted[input_topic], names, f'bag {path}: {input_topic}'),
+                       commands, period),
         counts=counts, parameters=params,
-        selection=json.loads(custom.get(CUSTOM_KEYS['selection'], '{}') or '{}'),
+        selection=_custom_json(path, custom, 'selection'),
         scenario_text=custom.get(CUSTOM_KEYS['scenario']),
-        stream=stream_status(wanted[DIAGNOSTICS_TOPIC]), taught_source=source)
+        stream=stream, taught_source=source, command_samples=samples, recorder_lost=lost,
+        notes=tuple(notes))
+
+
+def _read(path: Path, wanted: dict[str, list[Any]], times: dict[str, list[int]]
+          ) -> tuple[dict[str, int], dict[str, str]]:
+    """Fill ``wanted`` (topic -> messages, bag order) and ``times`` (topic -> their log
+    times [ns]); return the per-topic counts and the custom_data."""
+    try:
+        with Reader(path) as reader:
+            counts = {c.topic: c.msgcount for c in reader.connections}
+            custom = _custom_data(path)
+            conns = [c for c in reader.connections if c.topic in wanted]
+            for conn, stamp, raw in reader.messages(connections=conns):
+                wanted[conn.topic].append(TYPESTORE.deserialize_cdr(raw, conn.msgtype))
+                if conn.topic in times:
+                    times[conn.topic].append(stamp)
+    except BagError:
+        raise
+    except Exception as exc:  # rosbags raises several types for truncated/corrupt files
+        raise BagError(f'cannot read bag {path}: {type(exc).__name__}: {exc}') from exc
+    return counts, custom
+
+
+def _custom_json(path: Path, custom: dict[str, str], key: str) -> dict[str, Any]:
+    """A JSON object of custom_data ({} where the bag has none)."""
+    text = custom.get(CUSTOM_KEYS[key]) or '{}'
+    try:
+        value = json.loads(text)
+    except ValueError:
+        value = None
+    if not isinstance(value, dict):
+        raise BagError(f'bag {path}: custom_data {CUSTOM_KEYS[key]} is not a JSON object: '
+                       f'{text[:60]!r}')
+    return value
+
+
+def _recorder_lost(path: Path, custom: dict[str, str]) -> dict[str, int] | None:
+    """custom_data ``ff_pipeline.lost`` (topic -> messages lost); None if not recorded."""
+    if CUSTOM_KEYS['lost'] not in custom:
+        return None
+    lost = _custom_json(path, custom, 'lost')
+    if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0
+               for v in lost.values()):
+        raise BagError(f'bag {path}: custom_data {CUSTOM_KEYS["lost"]} must map topics to '
+                       f'counts >= 0, got {lost!r}')
+    return {str(k): int(v) for k, v in lost.items()}
+
+
+def _lost_before(path: Path, custom: dict[str, str], topic: str, log_times: list[int],
+                 messages: list[Any]) -> NDArray[np.int64] | None:
+    """Per message of ``topic`` in header-stamp order, how many the recorder lost just
+    before it (custom_data ``ff_pipeline.gaps``: topic -> [[log time of the message
+    after the gap, messages lost], ...]); None where the bag does not say."""
+    if CUSTOM_KEYS['gaps'] not in custom:
+        return None
+    gaps = _custom_json(path, custom, 'gaps').get(topic)
+    if not isinstance(gaps, list):
+        return None
+    at = {t: i for i, t in enumerate(log_times)}
+    before = np.zeros(len(log_times), dtype=np.int64)
+    try:
+        for t, n in gaps:
+            if int(t) in at:
+                before[at[int(t)]] += int(n)
+    except (TypeError, ValueError):
+        raise BagError(f'bag {path}: custom_data {CUSTOM_KEYS["gaps"]} must map topics to '
+                       f'[[log time, count], ...], got {gaps!r:.80}') from None
+    stamps = np.array([int(m.header.stamp.sec) * 1_000_000_000 + int(m.header.stamp.nanosec)
+                       for m in messages], dtype=np.int64)
+    sorted_before: NDArray[np.int64] = before[np.argsort(stamps, kind='stable')]
+    return sorted_before
+
+
+def _missing_commands(lost: dict[str, int] | None, stream: dict[str, str], topic: str,
+                      recorded: int) -> int | None:
+    """Commands the bag lacks between its first and last: the recorder's count of the
+    command topic, else the compensator's published count minus the recorded one (its
+    last stream status, once the stream ended); None if neither is there."""
+    if lost is not None and topic in lost:
+        return lost[topic]
+    published = stream.get('published', '')
+    if stream.get('state') in ('complete', 'stopped') and published.isdigit() \
+            and int(published) >= recorded:
+        return int(published) - recorded
+    return None
 
 
 def stream_status(diagnostics: list[Any], node: str = 'ff_compensator') -> dict[str, str]:
@@ -319,10 +550,13 @@ def _command_index(run: RunData, stamps: NDArray[np.int64]) -> NDArray[np.int64]
 
 
 def on_grid(run: RunData, stream: Stream, column: str) -> NDArray[np.float64]:
-    """Stream values on the taught grid (taught sample n: command M + n; NaN where missing).
+    """Stream values on the taught grid (taught sample n: stream sample M + n; NaN where
+    missing).
 
-    M is the approach streamed before r[0]; commands of a controlled stop (from
-    ``run.stop_from`` on) answer no taught sample.
+    Each message goes to the sample of the command it answers (a command's sample
+    number is :attr:`RunData.samples`, from the stamps, so lost commands shift
+    nothing). M is the approach streamed before r[0]; samples of a controlled stop
+    (from ``run.stop_from`` on) answer no taught sample.
 
     Parameters
     ----------
@@ -344,9 +578,10 @@ def on_grid(run: RunData, stream: Stream, column: str) -> NDArray[np.float64]:
     if stream.count == 0 or run.commands.count == 0:
         return out
     k = _command_index(run, stream.stamps)
+    sample = np.where(k >= 0, run.samples[np.maximum(k, 0)], -1)
     end = run.stop_from if run.stop_from is not None else np.iinfo(np.int64).max
-    idx = k - run.approach_samples
-    ok = (k >= 0) & (k < end) & (idx >= 0) & (idx < n)
+    idx = sample - run.approach_samples
+    ok = (sample >= 0) & (sample < end) & (idx >= 0) & (idx < n)
     out[idx[ok]] = getattr(stream, column)[ok]
     return out
 
