@@ -179,3 +179,17 @@ def test_the_wrong_joint_order_trips_it_even_after_pauses(stream, gap):
     n = next((n for n in range(u.shape[0]) if watch.check(n, y[n], gap) is not None), None)
     assert n is not None
     assert n * T <= 0.1 and np.max(np.abs(y[n] - y[0])) <= 0.05, n
+
+
+def test_a_frozen_reading_is_judged_against_its_own_time(stream):
+    """Feedback that froze (a link down, a dead drive) is the feedback timeout's to name:
+    a reading ``age`` samples old is compared with the prediction of its own time too, so
+    it is no residual however late it is judged (a stall of the stream may postpone the
+    staleness check past the window); judged as if fresh, it would be."""
+    r, u = stream
+    k0 = int(np.argmax(np.max(np.abs(np.diff(u, axis=0)), axis=1)))
+    y, _, _, _ = simulate_plain(u, KP, KV, T, W_M)
+    watch = _watch(r, u)
+    late = range(k0, k0 + 2 * WINDOW)
+    assert [n for n in late if watch.check(n, y[k0]) is not None]
+    assert [n for n in late if watch.check(n, y[k0], age=n - k0) is not None] == []

@@ -45,7 +45,7 @@ import pytest
 
 from faults.cell import (CELL_COMMAND_TIMEOUT, DRIVE, ERROR, NAMES, STREAM, Process, Status,
                          wait_alive)
-from ros_helpers import STILL_ROBOT_MODEL_TOLERANCE, ramp_trajectory
+from ros_helpers import ramp_trajectory
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -396,13 +396,11 @@ def test_stream_holds_its_schedule_across_the_link(link, on_host):
 
 def test_link_down_mid_stream_both_sides_stop(link, on_host):
     r = ramp_trajectory(4000)            # 8 s: the link goes down well before the end
-    # The model watchdog is not under test and is turned off by name: its window is
-    # feedback_timeout in samples (ff_compensator.node._model_watch), so a frozen feedback
-    # leaves it about when it goes stale, and a late answer or a stall's feedback grace
-    # then lets it name the loss first ('model residual ... the robot does not follow its
-    # commands'; seen in 1 of 5 runs here).
-    cell = start_cell(link, on_host, r[0],
-                      compensator={'model_tolerance': STILL_ROBOT_MODEL_TOLERANCE})
+    # The model watchdog stays on: a frozen reading is compared with the prediction of
+    # its own time (ModelWatch.residual's age), so the loss is named by the feedback
+    # timeout. (Judged as if fresh, it once named it 'model residual ... the robot does
+    # not follow its commands', 1 run in 5, after a stall postponed the staleness check.)
+    cell = start_cell(link, on_host, r[0])
     _stream_started(cell, r.shape[0])
     under_way = cell.wait(cell.at_servo, DRIVE,
                           lambda s: s.values.get('state') == 'streaming'

@@ -181,26 +181,34 @@ class ModelWatch:
         out: NDArray[np.float64] = np.ptp(self.predicted[first:last + 1], axis=0)
         return out
 
-    def residual(self, n: int, y: npt.ArrayLike) -> NDArray[np.float64]:
-        """Per-joint |y - y_hat[k]| at the k of the window [n - window, n] closest to y
-        (in units of each joint's tolerance: the k minimizing the largest ratio) [rad]."""
+    def residual(self, n: int, y: npt.ArrayLike, age: int = 0) -> NDArray[np.float64]:
+        """Per-joint |y - y_hat[k]| at the k of the window [n - window - age, n] closest to
+        y (in units of each joint's tolerance: the k minimizing the largest ratio) [rad].
+
+        ``age`` [samples]: how old the reading is. A reading received that long ago is
+        compared with the prediction of its own time too, so feedback that has frozen
+        (a link down, a dead drive) is named stale by the feedback timeout, not a
+        residual of a robot that does not follow.
+        """
         # y_hat[k] is y(kT) before command k acts: once command n is out, a lockstep drive
         # may already show y_hat[n + 1].
         last = min(int(n) + 1, self.predicted.shape[0] - 1)
-        first = max(0, last - self.window + 1)
+        first = max(0, last - self.window - max(int(age), 0) + 1)
         diff = np.abs(self.predicted[first:last + 1] - np.asarray(y, dtype=float))
         k = int(np.argmin(np.max(diff / self.tolerance, axis=1)))
         out: NDArray[np.float64] = diff[k]
         return out
 
-    def check(self, n: int, y: npt.ArrayLike, gap: int = 0) -> ModelResidual | None:
+    def check(self, n: int, y: npt.ArrayLike, gap: int = 0,
+              age: int = 0) -> ModelResidual | None:
         """The joint beyond its tolerance after sample ``n`` was sent, or None.
 
         ``gap`` [samples]: the feedback paused that long lately; the tolerance is widened
-        by :meth:`slack` for it.
+        by :meth:`slack` for it. ``age`` [samples]: how old the reading ``y`` is
+        (:meth:`residual`).
         """
         tolerance = self.tolerance + self.slack(n, gap)
-        res = self.residual(n, y)
+        res = self.residual(n, y, age)
         ratio = res / tolerance
         j = int(np.argmax(ratio))
         if ratio[j] <= 1.0:

@@ -882,9 +882,11 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
                                    names, tolerance)
         residual = None
         if model is not None and now >= self._feedback_grace_until:
+            period = prep.config.period
             gap = (0 if now >= self._model_grace_until
-                   else int(math.ceil(self._model_gap / prep.config.period)))
-            residual = model.check(n, y, gap)
+                   else int(math.ceil(self._model_gap / period)))
+            age = int(math.ceil(self.feedback.age(names, now) / period))
+            residual = model.check(n, y, gap, age)
         if violation is not None:
             self._pending_abort = str(violation)
         elif residual is not None:
