@@ -21,9 +21,21 @@
   pipeline nodes (queried when they appear, kept current from
   /parameter_events), the compensator's selection summary (from
   /diagnostics) and the planner's scenario file.
-* Durability: the open MCAP chunk is closed and flushed every
-  ``flush_period`` seconds, so a recorder killed with SIGKILL loses at most
-  the messages of that last period (see docs/bags.md for recovery).
+* Durability: the open MCAP chunk is written every ``flush_period`` seconds,
+  so a recorder killed with SIGKILL loses at most the messages of that last
+  period (see docs/bags.md for recovery). The file carries every MCAP CRC
+  (:class:`ff_bringup.mcap_file.BagWriter`).
+* Nothing lost that could be kept, and what is lost is counted (issue 18):
+  each subscription holds :data:`~ff_bringup.record_config.RECORD_DEPTH`
+  messages (a 3 s stall at 500 Hz with margin); the publishers' sequence
+  numbers show what the middleware dropped (a gap), and the lost-message QoS
+  event what it reports itself; per-topic counts go into custom_data
+  ``ff_pipeline.lost`` and where the gaps are into ``ff_pipeline.gaps``.
+* A disk that fills up (ENOSPC) or an output that cannot be written: one
+  FATAL line, the bag is closed with what is on disk (the close reserve,
+  :data:`~ff_bringup.record_config.CLOSE_RESERVE`, holds the room for its
+  summary and metadata.yaml) and the process exits with code 1; an output
+  folder that cannot be created ends start-up the same way.
 * Parameters (``output``, ``topics``, ``nodes``, ``flush_period``,
   ``batch_period``) are the fields of
   :class:`ff_bringup.record_config.RecorderConfig`, declared with
@@ -39,30 +51,36 @@
 from __future__ import annotations
 
 import bisect
+import errno
 import json
 import operator
+import os
 import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import rclpy.logging
 from rcl_interfaces.msg import ParameterEvent, SetParametersResult
 from rcl_interfaces.srv import GetParameters, ListParameters
+from rclpy.event_handler import QoSSubscriptionEventType, UnsupportedEventTypeError
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
-from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.rosbag2.writer import WriterError
 
 from ff_common.ros import (changed_values, declare_config, read_config_values, spin_node,
                            untracked_subscription)
 
 from .bag import CUSTOM_KEYS, TYPESTORE, default_bag_path, message_class, qos_from_rclpy
-from .record_config import RecorderConfig, RecorderConfigError, validate
+from .mcap_file import BagWriter
+from .record_config import (CLOSE_RESERVE, RECORD_DEPTH, RecorderConfig, RecorderConfigError,
+                            validate)
 
-__all__ = ['RecorderNode', 'main']
+__all__ = ['RecorderNode', 'RecorderStorageError', 'main']
 
 # name: (description, read_only); defaults and types come from RecorderConfig.
 # All read-only: they fix the bag's path and content when it is opened.
@@ -84,27 +102,106 @@ HOLD_NS = 5_000_000
 
 _STAMP = operator.itemgetter(0)
 
+#: Gaps kept per topic for ``ff_pipeline.gaps`` (the count in ``ff_pipeline.lost`` is
+#: always whole).
+MAX_GAPS = 10_000
+
+
+class RecorderStorageError(RuntimeError):
+    """The bag cannot be created (an output folder that cannot be written)."""
+
+
+def _describe(exc: BaseException) -> str:
+    """An OSError as its reason and errno name, e.g. 'No space left on device (ENOSPC)'."""
+    if isinstance(exc, OSError) and exc.errno is not None:
+        name = errno.errorcode.get(exc.errno, str(exc.errno))
+        where = f': {exc.filename}' if exc.filename else ''
+        return f'{exc.strerror} ({name}){where}'
+    return str(exc)
+
+
+def _make_folder(folder: Path) -> None:
+    """``folder`` and its parents; a file in the way is ENOTDIR, naming the file (mkdir
+    would say EEXIST)."""
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(existing))
+    folder.mkdir(parents=True, exist_ok=True)
+
 
 class _Tap:
     """One recorded topic: a raw subscription that no executor waits on, its bag
-    connection, and the last log time given (log times never go back on one topic)."""
+    connection, and the last log time given (log times never go back on one topic).
 
-    __slots__ = ('topic', 'handle', 'msg_type', 'conn', 'inspect', 'last')
+    What the middleware lost: the gaps in the publisher's sequence numbers (from the
+    first message received; a number that goes back means several publishers, or one
+    restarted, whose numbers cannot be told apart: then only the middleware's own
+    lost-message count is kept) and that count, from the QoS event.
+    """
+
+    __slots__ = ('topic', 'handle', 'msg_type', 'conn', 'inspect', 'last', 'seq', 'gaps',
+                 'sequence_lost', 'several', 'event')
 
     def __init__(self, topic: str, handle: Any, msg_type: Any, conn: Any,
                  inspect: Callable[[bytes], None] | None) -> None:
         self.topic, self.handle, self.msg_type, self.conn = topic, handle, msg_type, conn
         self.inspect = inspect
         self.last = 0
+        self.seq: int | None = None
+        self.gaps: list[tuple[int, int]] = []
+        self.sequence_lost = 0
+        self.several = False
+        self.event = _message_lost_event(handle)
+
+    def gap(self, log_time: int, lost: int) -> None:
+        """``lost`` messages were published between the last one and the one received
+        at ``log_time`` [ns] (the log time it is written with)."""
+        self.sequence_lost += lost
+        if len(self.gaps) < MAX_GAPS:
+            self.gaps.append((log_time, lost))
+
+    def middleware_lost(self) -> int:
+        """The middleware's count of lost messages (0 where it reports none)."""
+        if self.event is None:
+            return 0
+        try:
+            with self.event:
+                return int(self.event.take_event().total_count)
+        except Exception:  # an rmw without the event's data, a destroyed handle
+            return 0
+
+    def lost(self) -> int:
+        """Messages lost on this topic: the sequence gaps (or, with several publishers,
+        only the middleware's count), at least the middleware's count."""
+        middleware = self.middleware_lost()
+        return middleware if self.several else max(self.sequence_lost, middleware)
+
+    def destroy(self) -> None:
+        if self.event is not None:
+            self.event.destroy_when_not_in_use()
+        self.handle.destroy_when_not_in_use()
+
+
+def _message_lost_event(handle: Any) -> Any:
+    """The subscription's lost-message QoS event (polled, no executor), or None."""
+    try:
+        with handle:
+            return _rclpy.EventHandle(handle,
+                                      QoSSubscriptionEventType.RCL_SUBSCRIPTION_MESSAGE_LOST)
+    except (UnsupportedEventTypeError, RuntimeError):
+        return None
 
 
 def _matching_qos(offered: list[Any]) -> QoSProfile:
-    """Reliable / transient_local only when every publisher offers it; deep enough that
-    the subscription holds several batches (and a stall) of a 500 Hz topic."""
+    """Reliable / transient_local only when every publisher offers it; RECORD_DEPTH deep
+    (or as deep as the deepest publisher), so the subscription rides out a 3 s stall of
+    a 500 Hz topic."""
     reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
     latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=max(1000, *(q.depth for q in offered)),
+        history=HistoryPolicy.KEEP_LAST, depth=max(RECORD_DEPTH, *(q.depth for q in offered)),
         reliability=(ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT),
         durability=(DurabilityPolicy.TRANSIENT_LOCAL if latched
                     else DurabilityPolicy.VOLATILE))
@@ -117,6 +214,10 @@ class RecorderNode(Node):
     ----------
     node_name : str
         Default ``'recorder'``.
+    stop_on_failure : bool
+        When the bag cannot be written (ENOSPC...), shut the node's context down
+        after the FATAL line, which ends :func:`ff_common.ros.spin_node` (what
+        ``main`` does); False (default, a node in a test) only stops recording.
     **kwargs
         Passed to :class:`rclpy.node.Node`.
 
@@ -124,9 +225,12 @@ class RecorderNode(Node):
     ------
     RecorderConfigError
         A parameter is invalid (the message names it and its value).
+    RecorderStorageError
+        The bag cannot be created (its folder cannot be written, the disk is full).
     """
 
-    def __init__(self, node_name: str = 'recorder', **kwargs: Any) -> None:
+    def __init__(self, node_name: str = 'recorder', *, stop_on_failure: bool = False,
+                 **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         declare_config(self, _DEFAULTS, _PARAMS)
         self.cfg = validate(RecorderConfig(**read_config_values(self, _DEFAULTS, _PARAMS)))
@@ -135,11 +239,10 @@ class RecorderNode(Node):
         self.path = Path(self.cfg.output or default_bag_path())
         self.topics = self.cfg.topic_names
         self.node_names = list(self.cfg.nodes)
-
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
-        self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        self.writer.open()
+        self.writer = self._open_bag()
+        #: Why the bag could not be written (one line), or None while all is well.
+        self.failure: str | None = None
+        self._stop_on_failure = stop_on_failure
         self._closed = False
         self.counts: dict[str, int] = {}
         self._taps: dict[str, _Tap] = {}
@@ -152,6 +255,17 @@ class RecorderNode(Node):
         self.create_timer(self.cfg.batch_period, self._batch)
         self.create_timer(self.cfg.flush_period, self._flush)
         self.get_logger().info(f'recording {", ".join(self.topics)} into {self.path}')
+
+    def _open_bag(self) -> BagWriter:
+        """The bag's writer, open, with its close reserve held."""
+        try:
+            _make_folder(self.path.parent)
+            writer = BagWriter(self.path, reserve=CLOSE_RESERVE)
+            writer.open()
+        except (OSError, WriterError) as exc:
+            raise RecorderStorageError(f'cannot create the bag {self.path}: '
+                                       f'{_describe(exc)}') from None
+        return writer
 
     def _on_set_parameters(self, params: list[Any]) -> SetParametersResult:
         """Validate a change like a start-up value (all are read-only today: rclpy refuses
@@ -205,13 +319,21 @@ class RecorderNode(Node):
         start = time.time_ns()
         pending = self._pending
         for tap in self._taps.values():
-            take, msg_type, last = tap.handle.take_message, tap.msg_type, tap.last
+            take, msg_type, last, seq = tap.handle.take_message, tap.msg_type, tap.last, tap.seq
             while (got := take(msg_type, True)) is not None:
-                stamp = got[1]['received_timestamp'] or time.time_ns()   # 0: rmw gave none
+                info = got[1]
+                stamp = info['received_timestamp'] or time.time_ns()   # 0: rmw gave none
                 if stamp > last:      # a retransmitted sample never goes before its successor
                     last = stamp
                 pending.append((last, got[0], tap))
-            tap.last = last
+                number = info['publication_sequence_number']   # None: rmw gives none
+                if number is not None and seq is not None and not tap.several:
+                    if number > seq + 1:
+                        tap.gap(last, number - seq - 1)
+                    elif number <= seq:
+                        tap.several = True
+                seq = number
+            tap.last, tap.seq = last, seq
         return start
 
     def _write(self, upto: int | None) -> None:
@@ -231,8 +353,26 @@ class RecorderNode(Node):
         del pending[:n]
 
     def _batch(self) -> None:
-        if not self._closed:
+        if not self._closed and self.failure is None:
             self._write(self._take() - HOLD_NS)
+            self._check_storage()
+
+    def _check_storage(self) -> None:
+        """After a failed write to the file: one FATAL line, stop recording (and, in
+        ``main``, the process); the bag is closed by :meth:`close`."""
+        exc = self.writer.failure
+        if exc is None or self.failure is not None:
+            return
+        self.failure = f'cannot write the bag {self.path}: {_describe(exc)}'
+        self.get_logger().fatal(f'{self.failure}; recording stops, the bag is closed with '
+                                f'what was received')
+        try:                  # what the subscriptions hold: kept if the reserve holds it
+            self._take()
+            self._write(None)
+        except Exception:  # the FATAL line said it all; close writes what it has
+            pass
+        if self._stop_on_failure:
+            self.context.try_shutdown()
 
     # -- configuration ----------------------------------------------------------------
     def _on_diagnostics(self, data: bytes) -> None:
@@ -294,54 +434,96 @@ class RecorderNode(Node):
 
     # -- storage ----------------------------------------------------------------------
     def _flush(self) -> None:
-        # rosbags closes a chunk only once it holds 1 MiB; closing it on a period
-        # bounds what a SIGKILL can lose (pinned rosbags 0.11: McapWriter API).
-        storage = self.writer.storage
-        if self._closed or storage is None:
+        # A chunk is written once it holds 1 MiB; writing it on a period bounds what a
+        # SIGKILL can lose.
+        if self._closed or self.failure is not None:
             return
         self._batch()
-        chunk = getattr(storage, 'chunk', None)
-        if chunk is not None and chunk.msgs:
-            storage.close_chunk()
-        storage.bio.flush()
+        self.writer.flush()
+        self._check_storage()
 
-    def close(self) -> None:
-        """Store the configuration in custom_data and close the bag (idempotent)."""
-        if self._closed:
-            return
-        try:
-            self._take()          # what the subscriptions still hold was received too
-        except Exception as exc:   # the bag is closed whatever happened
-            self.get_logger().warning(f'could not take the last messages: {exc}')
-        self._write(None)
-        self._closed = True
+    def _custom_data(self, dropped: dict[int, int]) -> dict[str, str]:
+        """custom_data: the configuration, and what was lost per topic (the middleware's
+        gaps, and what a failed write kept out of the file)."""
+        ids = {tap.conn.id: topic for topic, tap in self._taps.items()}
+        lost = {topic: tap.lost() + dropped.get(tap.conn.id, 0)
+                for topic, tap in self._taps.items()}
+        gaps = {topic: tap.gaps for topic, tap in self._taps.items()
+                if tap.gaps and not tap.several}
         custom = {
             'parameters': json.dumps(self.parameters, sort_keys=True),
             'selection': json.dumps(self.selection),
-            'recorder': json.dumps({'topics': self.topics, 'counts': self.counts,
-                                    'tool': 'ff_bringup record'}, sort_keys=True),
+            'recorder': json.dumps({
+                'topics': self.topics, 'counts': self.counts, 'tool': 'ff_bringup record',
+                'depth': RECORD_DEPTH, 'failure': self.failure,
+                'not_written': {ids[c]: n for c, n in dropped.items() if n and c in ids},
+                'lost_by_middleware_only': sorted(t for t, tap in self._taps.items()
+                                                  if tap.several)}, sort_keys=True),
+            'lost': json.dumps(lost, sort_keys=True),
+            'gaps': json.dumps(gaps, sort_keys=True),
         }
         scenario = self._scenario_text()
         if scenario is not None:
             custom['scenario'] = scenario
-        for key, value in custom.items():
-            self.writer.set_custom_data(CUSTOM_KEYS[key], value)
-        self.writer.close()
-        total = sum(self.counts.values())
-        self.get_logger().info(f'bag closed: {self.path} ({total} messages: '
-                               + ', '.join(f'{t} {c}' for t, c in self.counts.items()) + ')')
+        return custom
+
+    def close(self) -> None:
+        """Store the configuration and the lost counts in custom_data and close the bag
+        (idempotent). After a failed write: what fits into the freed reserve."""
+        if self._closed:
+            return
+        if self.failure is None:
+            try:
+                self._take()          # what the subscriptions still hold was received too
+            except Exception as exc:   # the bag is closed whatever happened
+                self.get_logger().warning(f'could not take the last messages: {exc}')
+        self._write(None)
+        self._closed = True
+        dropped: dict[int, int] = {}
+        try:
+            dropped = self.writer.commit()
+            custom = self._custom_data(dropped)
+            for key, value in custom.items():
+                self.writer.set_custom_data(CUSTOM_KEYS[key], value)
+            self.writer.close()
+        except (OSError, WriterError) as exc:
+            self.get_logger().error(f'bag {self.path} not closed: {_describe(exc)}; '
+                                    f'`ros2 run ff_bringup recover {self.path}` salvages '
+                                    f'what is on disk')
+            self.writer.abort()
+            return
+        lost = json.loads(custom['lost'])
+        total = sum(self.counts.values()) - sum(dropped.values())
+        self.get_logger().info(
+            f'bag closed: {self.path} ({total} messages: '
+            + ', '.join(f'{t} {c}' for t, c in self.counts.items()) + '; lost: '
+            + (', '.join(f'{t} {n}' for t, n in lost.items() if n) or 'none') + ')')
 
     def destroy_node(self) -> None:
         """Close the bag (writing every message received), then destroy the node."""
         self.close()
         for tap in self._taps.values():
-            tap.handle.destroy_when_not_in_use()
+            tap.destroy()
         super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> None:
-    """Entry point of ``ros2 run ff_bringup record``."""
-    spin_node(RecorderNode, args=args, config_errors=(RecorderConfigError,))
+    """Entry point of ``ros2 run ff_bringup record``: exit code 2 for an invalid
+    parameter, 1 when the bag cannot be created or written (one FATAL line each)."""
+    nodes: list[RecorderNode] = []
+
+    def factory() -> RecorderNode:
+        node = RecorderNode(stop_on_failure=True)
+        nodes.append(node)
+        return node
+
+    try:
+        spin_node(factory, args=args, config_errors=(RecorderConfigError,))
+    except RecorderStorageError as exc:
+        rclpy.logging.get_logger('recorder').fatal(str(exc))
+        raise SystemExit(1) from None
+    if nodes and nodes[0].failure is not None:
+        raise SystemExit(1)
 
 
 if __name__ == '__main__':

@@ -16,10 +16,21 @@ from typing import Any
 
 from .bag import DEFAULT_TOPICS
 
-__all__ = ['MAX_BATCH_PERIOD', 'PIPELINE_NODES', 'RecorderConfig', 'RecorderConfigError',
-           'validate']
+__all__ = ['MAX_BATCH_PERIOD', 'RECORD_DEPTH', 'CLOSE_RESERVE', 'PIPELINE_NODES',
+           'RecorderConfig', 'RecorderConfigError', 'validate']
 
-#: The longest batch_period [s]: the subscriptions' queues (depth >= 1000) must hold a
+#: Depth of every recorded topic's subscription queue (keep-last; deeper if a publisher
+#: offers more): 5 s of a 500 Hz topic, so a recorder whose executor stalls for 3 s (a
+#: loaded machine, a stopped process that is resumed) still finds every message in the
+#: queue, with 1.7 times that as margin (issue 18).
+RECORD_DEPTH = 2500
+
+#: Disk space [bytes] the recorder holds from the start for closing the bag: on ENOSPC it
+#: frees it and writes the chunk that failed, the summary and metadata.yaml (4 MiB: two
+#: chunks of at most 1 MiB, the metadata twice; the reserve grows with the summary).
+CLOSE_RESERVE = 4 * 2**20
+
+#: The longest batch_period [s]: the subscriptions' queues (RECORD_DEPTH) must hold a
 #: batch of a 500 Hz topic with room for a stall of the executor.
 MAX_BATCH_PERIOD = 0.5
 
@@ -51,8 +62,8 @@ class RecorderConfig:
     batch_period : float
         Take the received messages from the subscriptions and write them to the
         bag this often, in s (> 0, at most :data:`MAX_BATCH_PERIOD`). Between
-        batches they wait in the subscriptions' queues (depth >= 1000), each
-        with its receive time, which is its log time.
+        batches they wait in the subscriptions' queues (depth
+        :data:`RECORD_DEPTH`), each with its receive time, which is its log time.
     """
 
     output: str = ''
