@@ -362,9 +362,11 @@ class McapStorage:
         """
         if self._chunk.records.tell():
             self._close_chunk()
+        if self.failure is None:
+            return
+        self._release_reserve()            # the room for what follows
         if not self._unwritten:
             return
-        self._release_reserve()
         before, retried = self._done.copy(), 0
         for chunk in self._unwritten:
             try:
