@@ -102,7 +102,7 @@ from .feedback import FeedbackError, JointFeedback, path_violation
 from .goal import (CODE_NAMES, GOAL_TOLERANCE_VIOLATED, INVALID_GOAL, INVALID_JOINTS,
                    PATH_TOLERANCE_VIOLATED, SUCCESSFUL, GoalError, command_order,
                    goal_error, merge_tolerances, start_delay)
-from .controller_joints import ControllerJoints
+from .controller_joints_node import ControllerJoints
 from .model_watch import ModelWatch, window_samples
 from .prepare import Prepared, format_summary, prepare, summary_rows
 from .stopping import StopPlan, plan_stop, stop_profile
