@@ -342,11 +342,19 @@ def test_approach_from_away_then_refused_without(graph):
 
 # -- 4. ~/stop mid-stream -------------------------------------------------------------
 
+#: 10 s at FAST's speeds (up to 0.3 rad/s): above 0.1 rad/s from 30 % to 80 % of the way,
+#: so a stop asked for at 30 % lands mid-motion even if the call is 5 s late (a busy
+#: machine held this test's executor 1.6 s behind its stream).
+LONG = _scaled_ramp(5000, 3.2 * 5000 / 1500)
+
+
 def test_stop_service_ends_with_controlled_stop(graph):
     cell = _setup(graph)
     comp = cell.comp
-    cell.pub.publish(trajectory_msg(FAST))
-    wait_for(lambda: len(cell.got) >= 700, timeout=20, what='the stream half-way')
+    cell.pub.publish(trajectory_msg(LONG))
+    # The stream's own count, not what this process has received (it may lag seconds).
+    wait_for(lambda: comp.streamer is not None and comp.streamer.stats.published >= 1500,
+             timeout=20, what='the stream 30 % of the way')
     response = cell.call('stop')
     assert response.success, response.message
     assert re.match(r'stopping: at rest in \d+ ms \(from [0-9.]+ rad/s at 1.5 rad/s\^2\)',
