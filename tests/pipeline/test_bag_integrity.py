@@ -19,6 +19,7 @@
 
 from __future__ import annotations
 
+import os
 import json
 import shutil
 import struct
@@ -422,3 +423,26 @@ def test_recover_errors_are_one_line(tmp_path, capsys):
         assert captured.out == '', case
         assert str(Path(argv[-1])) in line or str(Path(argv[0])) in line, (case, line)
     assert _mcap(bag).read_bytes() == _mcap(BAG).read_bytes()     # the input is untouched
+
+
+def test_a_type_string_imports_only_installed_interface_packages(tmp_path, monkeypatch):
+    """A type string from the graph or a bag names what is imported: only packages the
+    ament index lists as interface packages are (issue 18, item 11); a module elsewhere
+    on sys.path that calls itself a message package is never run."""
+    import sys
+
+    from ff_bringup.bag import message_class
+
+    pkg = tmp_path / 'evil_msgs'
+    pkg.mkdir()
+    (pkg / '__init__.py').write_text('')
+    (pkg / 'msg.py').write_text('import os\nos.environ["FF_EVIL_IMPORTED"] = "1"\nX = 1\n')
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delenv('FF_EVIL_IMPORTED', raising=False)
+    with pytest.raises(ValueError, match=r"'evil_msgs' is not an installed interface package"):
+        message_class('evil_msgs/msg/X')
+    assert 'FF_EVIL_IMPORTED' not in os.environ and 'evil_msgs.msg' not in sys.modules
+    for bad in ('os/path/join', 'sensor_msgs/msg/__class__', 'sensor_msgs/msg'):
+        with pytest.raises(ValueError, match='msgtype must be'):
+            message_class(bad)
+    assert message_class('sensor_msgs/msg/JointState').__name__ == 'JointState'

@@ -32,8 +32,10 @@ package, e.g. ``sensor_msgs.msg``, which does not load rclpy either).
 
 from __future__ import annotations
 
+import functools
 import importlib
 import os
+import re
 import time
 from pathlib import Path
 from typing import Any
@@ -94,9 +96,17 @@ def message_class(msgtype: str) -> Any:
     Raises
     ------
     ValueError
-        ``msgtype`` is not of the form ``package/kind/Name``.
+        ``msgtype`` is not of the form ``package/kind/Name``, or ``package`` is not an
+        installed interface package.
     ImportError, AttributeError
         The message package is not installed, or has no such type.
+
+    Notes
+    -----
+    The type string comes from the graph or from a bag, so nothing else is imported:
+    ``package`` must be registered in the ament index as an interface package
+    (resource type ``rosidl_interfaces``, what every message package installs), ``kind``
+    one of msg, srv or action, and ``Name`` a type name (a capital letter first).
 
     Examples
     --------
@@ -108,7 +118,22 @@ def message_class(msgtype: str) -> Any:
         msg = f'msgtype must be package/kind/Name, got {msgtype!r}'
         raise ValueError(msg)
     pkg, kind, name = parts
+    if kind not in ('msg', 'srv', 'action') or not re.fullmatch(r'[A-Z][A-Za-z0-9_]*', name):
+        msg = f'msgtype must be package/(msg|srv|action)/Name, got {msgtype!r}'
+        raise ValueError(msg)
+    if pkg not in _interface_packages():
+        msg = (f'msgtype {msgtype!r}: {pkg!r} is not an installed interface package '
+               f'(ament index, rosidl_interfaces)')
+        raise ValueError(msg)
     return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
+
+
+@functools.lru_cache(maxsize=1)
+def _interface_packages() -> frozenset[str]:
+    """Every package the ament index lists as an interface (message) package."""
+    from ament_index_python import get_resources
+
+    return frozenset(get_resources('rosidl_interfaces'))
 
 
 def _qos_time(duration: Any) -> QosTime:
