@@ -786,23 +786,23 @@ def _patch_tail(data: bytearray, data_end: int, footer: int) -> int:
     """The DataEnd and Footer CRCs of ``data`` where they are 0; how many were written."""
     patches = 0
     if data_end >= 0:
-        (stored,) = struct.unpack_from('<I', data, data_end + 9)
-        crc = zlib.crc32(data[:data_end])
-        if stored and stored != crc:
-            raise McapError('corrupt', f'data section CRC mismatch (stored 0x{stored:08x}, '
-                                       f'computed 0x{crc:08x})')
-        if not stored:
-            data[data_end + 9:data_end + 13] = struct.pack('<I', crc)
-            patches += 1
-    start, _, stored = struct.unpack_from('<QQI', data, footer + 9)
-    crc = zlib.crc32(data[start or footer:footer + 25])
-    if stored and stored != crc:
-        raise McapError('corrupt', f'summary CRC mismatch (stored 0x{stored:08x}, '
-                                   f'computed 0x{crc:08x})')
-    if not stored:
-        data[footer + 25:footer + 29] = struct.pack('<I', crc)
-        patches += 1
+        patches += _patch_crc(data, data_end + 9, zlib.crc32(data[:data_end]), 'data section')
+    start = struct.unpack_from('<Q', data, footer + 9)[0]
+    patches += _patch_crc(data, footer + 25, zlib.crc32(data[start or footer:footer + 25]),
+                          'summary')
     return patches
+
+
+def _patch_crc(data: bytearray, at: int, crc: int, what: str) -> int:
+    """Write ``crc`` at byte ``at`` if the stored one is 0 (1: written); refuse a mismatch."""
+    (stored,) = struct.unpack_from('<I', data, at)
+    if stored and stored != crc:
+        raise McapError('corrupt', f'{what} CRC mismatch (stored 0x{stored:08x}, '
+                                   f'computed 0x{crc:08x})')
+    if stored:
+        return 0
+    data[at:at + 4] = struct.pack('<I', crc)
+    return 1
 
 
 # --- the command line ------------------------------------------------------------------
