@@ -11,11 +11,16 @@ beyond the robot's command timeout) or, where a process adds nothing, in tests/n
 * two compensators on one domain both streamed the same trajectory (10,130 commands to
   one servo): each refuses, naming the other, and the servo never moves;
 * effort in the points was ignored, and a last point at 0.5 rad/s was accepted and ended
-  in a single-sample step: both refused, naming the field.
+  in a single-sample step: both refused, naming the field;
+* with ``output: trajectory``, a controller killed mid-goal left 45 s of silence and a
+  goal that never ended: the trajectory ends 'stopped', naming the lost feedback and the
+  controller that did not answer.
 """
 
 from __future__ import annotations
 
+import os
+import signal
 import time
 
 import pytest
@@ -140,3 +145,36 @@ def test_what_a_position_stream_cannot_honour_is_refused(launch, probe, defect, 
     err = probe.wait_status(SELECTION, _rejected, 30, 'the rejection', since=t0)
     assert reason in err.message, err.message
     probe.assert_nothing_streamed(since=err.t)
+
+
+def test_output_trajectory_with_the_controller_killed_ends_the_goal(launch, probe):
+    """``output: trajectory`` to a JTC-like controller (servo_sim, command_source
+    trajectory) that is SIGKILLed mid-goal: its joint_states stop, the compensator asks it
+    for a controlled stop, and as nothing answers it ends the trajectory 'stopped', naming
+    both (issue 18, item 7: 45 s of silence and a goal that never ended)."""
+    r = ramp_trajectory(2000)                                       # 4 s
+    servo = launch('servo_sim', {'joint_names': ['joint1', 'joint2'],
+                                 'initial_positions': [float(v) for v in r[0]],
+                                 'command_source': 'trajectory', 'command_timeout': 1.0})
+    launch('ff_compensator', {'output': 'trajectory', 'start_delay': 0.1,
+                              'feedback_timeout': 0.5,
+                              'controller_action':
+                                  '/joint_trajectory_controller/follow_joint_trajectory'})
+    node = probe.node
+    wait_alive([servo], lambda: probe.states and probe.latest(STREAM)
+               and probe.taught.get_subscription_count() >= 1
+               and node.count_subscribers('/joint_states') >= 2, 60,
+               'the controller broadcasting and the compensator up')
+    t0 = time.monotonic()
+    probe.taught.publish(trajectory_msg(r))
+    wait_for(lambda: (probe.latest(STREAM) is not None and probe.latest(STREAM).t > t0
+                      and int(probe.latest(STREAM).values.get('controller progress', 0))
+                      > 200), timeout=30, what='the controller under way')
+    os.kill(servo.pid, signal.SIGKILL)
+    t_kill = time.monotonic()
+    final = probe.wait_status(STREAM, lambda s: s.values.get('state') == 'stopped', 60,
+                              'the trajectory ended', since=t_kill)
+    reason = final.values.get('stop reason', '')
+    print(f'\ncontroller SIGKILL -> stopped after {final.t - t_kill:.3f} s: {reason}')
+    assert 'feedback lost' in reason and 'the controller did not answer' in reason, reason
+    assert final.level == ERROR

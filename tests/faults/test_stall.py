@@ -54,19 +54,25 @@ AFTER = 300
 _MS = 1_000_000
 
 
-def _stall_run(launch, probe, policy, budget=BUDGET):
-    r = ramp_trajectory(2000)                  # 4 s; peak velocity at 2 s
-    _, comp = start_cell(launch, probe, r[0], servo={'mode': 'wall_clock'},
-                         compensator={'on_stall': policy, 'stall_budget': budget})
+def _stalled_stream(probe, comp, r):
+    """Stream ``r``, freeze the compensator for STALL once it is under way; the stream's
+    final status (complete or stopped)."""
     probe.taught.publish(trajectory_msg(r))
     wait_for(lambda: len(probe.commands) >= 700, timeout=30, what='the stream under way')
     os.kill(comp.pid, signal.SIGSTOP)
     t_stop = time.monotonic()
     time.sleep(STALL)
     os.kill(comp.pid, signal.SIGCONT)
-    final = probe.wait_status(
+    return probe.wait_status(
         STREAM, lambda s: s.values.get('state') in ('complete', 'stopped'), 30,
         'the stream ended', since=t_stop)
+
+
+def _stall_run(launch, probe, policy, budget=BUDGET):
+    r = ramp_trajectory(2000)                  # 4 s; peak velocity at 2 s
+    _, comp = start_cell(launch, probe, r[0], servo={'mode': 'wall_clock'},
+                         compensator={'on_stall': policy, 'stall_budget': budget})
+    final = _stalled_stream(probe, comp, r)
     # The drive settles on the last command and parks: every step it made is heard.
     rest = probe.wait_status(DRIVE, lambda s: s.values.get('state') == 'at rest', 30,
                              'the drive at rest', since=final.t)
@@ -178,15 +184,7 @@ def test_a_stall_beyond_the_robot_command_timeout_is_never_resumed(launch, probe
     r = ramp_trajectory(2000)
     _, comp = start_cell(launch, probe, r[0], servo={'mode': 'wall_clock',
                                                      'command_timeout': 0.1})
-    probe.taught.publish(trajectory_msg(r))
-    wait_for(lambda: len(probe.commands) >= 700, timeout=30, what='the stream under way')
-    os.kill(comp.pid, signal.SIGSTOP)
-    t_stop = time.monotonic()
-    time.sleep(STALL)
-    os.kill(comp.pid, signal.SIGCONT)
-    final = probe.wait_status(
-        STREAM, lambda s: s.values.get('state') in ('complete', 'stopped'), 30,
-        'the stream ended', since=t_stop)
+    final = _stalled_stream(probe, comp, r)
     assert final.values['state'] == 'stopped', final.values
     reason = final.values['stop reason']
     assert "longer than the robot's command timeout (100 ms" in reason, reason
