@@ -17,8 +17,6 @@ import importlib
 import importlib.util
 import os
 import re
-import sys
-import types
 from glob import glob
 from pathlib import Path
 from typing import Any
@@ -180,53 +178,6 @@ def test_installed_share_has_the_file(package, file):
 
 
 # --- cell.launch.py with stand-ins for launch and launch_ros --------------------------
-
-class _Record:
-    """Any launch entity: keeps its arguments."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        self.args, self.kwargs = args, kwargs
-
-
-class _LaunchConfiguration(_Record):
-    def perform(self, context: Any) -> str:
-        return context.launch_configurations[self.args[0]]
-
-
-def _fake_launch_modules() -> dict[str, types.ModuleType]:
-    mods = {name: types.ModuleType(name) for name in (
-        'launch', 'launch.actions', 'launch.substitutions', 'launch.conditions',
-        'launch_ros', 'launch_ros.actions')}
-    mods['launch'].LaunchDescription = _Record
-    for name in ('DeclareLaunchArgument', 'OpaqueFunction', 'GroupAction', 'LogInfo'):
-        setattr(mods['launch.actions'], name, type(name, (_Record,), {}))
-    mods['launch.substitutions'].LaunchConfiguration = _LaunchConfiguration
-    for name in ('IfCondition', 'UnlessCondition'):
-        setattr(mods['launch.conditions'], name, type(name, (_Record,), {}))
-    mods['launch_ros.actions'].Node = type('Node', (_Record,), {})
-    return mods
-
-
-@pytest.fixture
-def launch_cell(monkeypatch):
-    """``launch(**arguments)`` -> the Node(...) keyword arguments cell.launch.py returns."""
-    for name, module in _fake_launch_modules().items():
-        monkeypatch.setitem(sys.modules, name, module)
-    spec = importlib.util.spec_from_file_location('cell_launch', LAUNCH_FILE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-
-    def launch(**arguments: str) -> list[dict[str, Any]]:
-        ld = module.generate_launch_description()
-        entities = list(ld.args[0])
-        declared_args = {e.args[0]: e.kwargs['default_value'] for e in entities
-                         if type(e).__name__ == 'DeclareLaunchArgument'}
-        assert set(arguments) <= set(declared_args), 'not a launch argument'
-        context = types.SimpleNamespace(launch_configurations={**declared_args, **arguments})
-        opaque = [e for e in entities if type(e).__name__ == 'OpaqueFunction']
-        assert len(opaque) == 1
-        return [node.kwargs for node in opaque[0].kwargs['function'](context)]
-    return launch
 
 
 def _share(package: str, name: str) -> str:

@@ -18,7 +18,6 @@ import signal
 import socket
 import subprocess
 import sys
-import types
 import xml.etree.ElementTree as ET
 from collections.abc import Iterator, Mapping
 from pathlib import Path
@@ -30,7 +29,6 @@ from ff_bringup.pipeline import executable, fresh_domain_env, localhost_profile
 
 ROOT = Path(__file__).resolve().parents[2]
 PROFILE = ROOT / 'src' / 'ff_bringup' / 'dds' / 'fastdds_localhost.xml'
-LAUNCH_FILE = ROOT / 'src' / 'ff_bringup' / 'launch' / 'cell.launch.py'
 NAMES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
 NS = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
 
@@ -99,43 +97,11 @@ def test_with_env_gives_the_profile_and_leaves_a_users_own_alone():
     assert not set(NAMES) & set(_with_env({**base, 'ROS_STATIC_PEERS': '192.168.1.20'}))
 
 
-class _Record:
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        self.args, self.kwargs = args, kwargs
-
-
-class _LaunchConfiguration(_Record):
-    def perform(self, context: Any) -> str:
-        return context.launch_configurations[self.args[0]]
-
-
 @pytest.fixture
-def launch_env(monkeypatch):
-    """``launch_env(environment)`` -> each Node's additional_env from cell.launch.py, run
-    with stand-ins for launch and launch_ros (as tests/pipeline/test_launch.py)."""
-    mods = {name: types.ModuleType(name) for name in (
-        'launch', 'launch.actions', 'launch.substitutions', 'launch_ros', 'launch_ros.actions')}
-    mods['launch'].LaunchDescription = _Record
-    mods['launch.actions'].DeclareLaunchArgument = type('DeclareLaunchArgument', (_Record,), {})
-    mods['launch.actions'].OpaqueFunction = type('OpaqueFunction', (_Record,), {})
-    mods['launch.substitutions'].LaunchConfiguration = _LaunchConfiguration
-    mods['launch_ros.actions'].Node = type('Node', (_Record,), {})
-    for name, module in mods.items():
-        monkeypatch.setitem(sys.modules, name, module)
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location('cell_launch_localhost', LAUNCH_FILE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-
+def launch_env(launch_cell):
+    """``launch_env(environment)`` -> each Node's additional_env from cell.launch.py."""
     def run(environment: Mapping[str, str]) -> list[Any]:
-        entities = module.generate_launch_description().args[0]
-        configs = {e.args[0]: e.kwargs['default_value'] for e in entities
-                   if type(e).__name__ == 'DeclareLaunchArgument'}
-        context = types.SimpleNamespace(launch_configurations={**configs, 'bag': '/tmp/b'},
-                                        environment=environment)
-        opaque, = (e for e in entities if type(e).__name__ == 'OpaqueFunction')
-        return [node.kwargs['additional_env'] for node in opaque.kwargs['function'](context)]
+        return [node['additional_env'] for node in launch_cell(environment, bag='/tmp/b')]
     return run
 
 
