@@ -15,7 +15,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import signal
 import subprocess
 import threading
 import time
@@ -82,6 +85,25 @@ class Process:
             if line.startswith(key + ':'):
                 return int(line.split()[1])
         raise KeyError(key)
+
+
+def stop_processes(procs: Sequence[Process], timeout: float) -> None:
+    """Stop every process still alive: SIGCONT (a test may have left it SIGSTOPped) and
+    SIGINT, then SIGKILL to its process group (each runs in a session of its own) once
+    ``timeout`` s have passed."""
+    alive = [p for p in procs if p.alive()]
+    for proc in alive:
+        for sig in (signal.SIGCONT, signal.SIGINT):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(proc.pid, sig)
+    deadline = time.monotonic() + timeout
+    for proc in alive:
+        try:
+            proc.popen.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.popen.wait(10.0)
 
 
 @dataclass(frozen=True)

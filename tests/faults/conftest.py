@@ -11,18 +11,15 @@ timeout. ``probe`` is an in-process observer node on the ``graph`` fixture
 
 from __future__ import annotations
 
-import contextlib
 import os
-import signal
 import subprocess
-import time
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from faults.cell import Probe, Process
+from faults.cell import Probe, Process, stop_processes
 
 #: Seconds a process gets to exit after SIGINT in the finalizer before it is killed.
 STOP_TIMEOUT = 5.0
@@ -54,18 +51,7 @@ def launch(tmp_path: Path) -> Iterator[Callable[..., Process]]:
 
     yield start
 
-    alive = [p for p in procs if p.popen.poll() is None]
-    for proc in alive:
-        for sig in (signal.SIGCONT, signal.SIGINT):
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(proc.pid, sig)
-    deadline = time.monotonic() + STOP_TIMEOUT
-    for proc in alive:
-        try:
-            proc.popen.wait(max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            proc.popen.kill()
-            proc.popen.wait(5.0)
+    stop_processes(procs, STOP_TIMEOUT)
 
 
 @pytest.fixture

@@ -26,13 +26,11 @@ host also publishes the taught data when told so on its stdin.
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import json
 import math
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -44,7 +42,7 @@ from typing import Any
 import pytest
 
 from faults.cell import (CELL_COMMAND_TIMEOUT, DRIVE, ERROR, NAMES, STREAM, Process, Status,
-                         wait_alive)
+                         stop_processes, wait_alive)
 from ros_helpers import ramp_trajectory
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -271,19 +269,8 @@ def on_host(link: Link, tmp_path: Path) -> Iterator[Callable[..., Process]]:
     try:
         yield start
     finally:
-        alive = [p for p in procs if p.alive()]
-        for proc in alive:
-            for sig in (signal.SIGCONT, signal.SIGINT):
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(proc.pid, sig)
-        deadline = time.monotonic() + STOP_TIMEOUT
+        stop_processes(procs, STOP_TIMEOUT)
         for proc in procs:
-            try:
-                proc.popen.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(proc.pid, signal.SIGKILL)     # its own session (start_new_session)
-                proc.popen.wait(10.0)
             if proc.popen.stdin is not None:
                 proc.popen.stdin.close()
 
