@@ -870,8 +870,9 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
         stream from sample n + 1 on."""
         self._read_feedback()
         now = time.monotonic()
-        if self.feedback.unknown(names) or (self.feedback.age(names, now) > self.feedback.timeout
-                                            and now >= self._feedback_grace_until):
+        age = self.feedback.age(names, now)          # inf: a joint never heard
+        if math.isinf(age) or (age > self.feedback.timeout
+                               and now >= self._feedback_grace_until):
             try:
                 self.feedback.positions(names, now)
             except FeedbackError as exc:
@@ -885,8 +886,7 @@ class CompensatorNode(LifecycleNode):  # type: ignore[misc]  # rclpy ships no ty
             period = prep.config.period
             gap = (0 if now >= self._model_grace_until
                    else int(math.ceil(self._model_gap / period)))
-            age = int(math.ceil(self.feedback.age(names, now) / period))
-            residual = model.check(n, y, gap, age)
+            residual = model.check(n, y, gap, int(math.ceil(age / period)))
         if violation is not None:
             self._pending_abort = str(violation)
         elif residual is not None:
